@@ -115,6 +115,10 @@ class Robot:
         self._wrench_buf = np.zeros(6)
         self._weight = model.body_subtreemass[self.ft_body] * model.opt.gravity  # (3,) N, sensed subtree weight
         self._e = np.zeros(6)
+        self._J = np.zeros((6, 6))
+        self._A = np.zeros((6, 6))
+        self._y = np.zeros(6)
+        self._tq = np.zeros(3)
         self._cmd_mat = np.zeros((3, 3))
         self._eye6 = np.eye(6)
         self._dadr = slice(int(self.arm_dadr[0]), int(self.arm_dadr[0]) + 6)
@@ -283,19 +287,34 @@ class Robot:
         R = kin.site_xmat[site].reshape(3, 3)
         e = self._e
         e[:3] = pos - kin.site_xpos[site]
-        e[3:] = (0.5 * self.cfg.ik_rot_weight) * np.cross(R.T, R_des.T).sum(axis=0)
+        # ½ Σ_i R[:, i] × R_des[:, i], written out (np.cross costs ~25 µs on tiny arrays)
+        a, b = R, R_des
+        w_half = 0.5 * self.cfg.ik_rot_weight
+        e[3] = w_half * (a[1, 0] * b[2, 0] - a[2, 0] * b[1, 0] + a[1, 1] * b[2, 1] - a[2, 1] * b[1, 1]
+                         + a[1, 2] * b[2, 2] - a[2, 2] * b[1, 2])
+        e[4] = w_half * (a[2, 0] * b[0, 0] - a[0, 0] * b[2, 0] + a[2, 1] * b[0, 1] - a[0, 1] * b[2, 1]
+                         + a[2, 2] * b[0, 2] - a[0, 2] * b[2, 2])
+        e[5] = w_half * (a[0, 0] * b[1, 0] - a[1, 0] * b[0, 0] + a[0, 1] * b[1, 1] - a[1, 1] * b[0, 1]
+                         + a[0, 2] * b[1, 2] - a[1, 2] * b[0, 2])
         # Payload feed-forward (as a UR controller's payload setting): hold the weight of the sensed
         # subtree through the arm joints, so the hand does not make the wrist sag. Does not touch the
         # F/T reading: these are joint torques upstream of the sensor.
+        J = self._J
+        J[:] = jac[:, self._dadr]
         W = self._weight
         lx, ly, lz = self.data.subtree_com[self.ft_body] - self.data.site_xpos[site]
-        tq = np.array([ly * W[2] - lz * W[1], lz * W[0] - lx * W[2], lx * W[1] - ly * W[0]])
-        self.data.qfrc_applied[self._dadr] = -(jac[:3, self._dadr].T @ W + jac[3:, self._dadr].T @ tq)
-        J = jac[:, self._dadr].copy()
+        tq = self._tq
+        tq[0], tq[1], tq[2] = ly * W[2] - lz * W[1], lz * W[0] - lx * W[2], lx * W[1] - ly * W[0]
+        self.data.qfrc_applied[self._dadr] = -(J[:3].T @ W + J[3:].T @ tq)
         J[3:] *= self.cfg.ik_rot_weight
-        A = J @ J.T
+        A = self._A
+        np.matmul(J, J.T, out=A)
         A.flat[::7] += self.cfg.ik_damping ** 2
-        q = q + J.T @ np.linalg.solve(A, e)
+        # 6x6 SPD solve with MuJoCo's Cholesky (np.linalg.solve's wrapper costs ~20 µs here)
+        mujoco.mju_cholFactor(A, 0.0)
+        y = self._y
+        mujoco.mju_cholSolve(y, A, e)
+        q = q + J.T @ y
         return np.clip(q, self.arm_range[:, 0], self.arm_range[:, 1], out=q)
 
     def control_step(self, dt: float | None = None) -> None:

@@ -1,0 +1,405 @@
+"""admitdiff.control.admittance against closed forms and scipy.signal.lsim (paper eq. 7-9)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy import signal
+
+from admitdiff import geometry as geo
+from admitdiff.control.admittance import (
+    INFO_KEYS, PAPER_GAINS, AdmittanceConfig, AdmittanceController, admittance_step, critical_damping,
+    damping_ratio, rollout, step_coefficients,
+)
+
+F64 = torch.float64
+DT = 0.002
+
+
+def _cfg(m, b, k, **kw) -> AdmittanceConfig:
+    """Config with all safety limits off unless given."""
+    return AdmittanceConfig(m, b, k, **{"max_deviation_m": None, "max_speed_m_s": None, "force_limit_n": None, **kw})
+
+
+def _const(B: int, T: int, value) -> torch.Tensor:
+    return torch.as_tensor(value, dtype=F64).expand(B, T, 3).clone()
+
+
+def _zeros(B: int, T: int = 0) -> torch.Tensor:
+    return torch.zeros((B, T, 3) if T else (B, 3), dtype=F64)
+
+
+# ---- closed forms ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("task", sorted(PAPER_GAINS))
+def test_steady_state_offset_paper_gains_1dof(task):
+    m, b, k = PAPER_GAINS[task]
+    T = 2000  # 4 s, >> the slow time constant B/K (< 0.2 s)
+    F, Fd = 12.0, 4.0
+    force = _zeros(1, T)
+    force[..., 0] = F
+    force_d = _zeros(1, T)
+    force_d[..., 0] = Fd
+    p_d = _const(1, T, [0.3, -0.1, 0.5])
+    p, v, _, _ = rollout(_cfg(m, b, k), p_d[:, 0], p_d, force_d, force)
+    np.testing.assert_allclose((p[0, -1] - p_d[0, -1]).numpy(), [(F - Fd) / k, 0, 0], atol=1e-9)
+    assert float(v[0, -1].abs().max()) < 1e-8
+
+
+def test_steady_state_3dof_per_axis_gains_with_controller():
+    m, b, k = (3.0, 6.0, 10.0), (270.0, 550.0, 900.0), (1540.0, 3000.0, 5000.0)
+    c = AdmittanceController(_cfg(m, b, k), batch_size=2)
+    p_d = torch.tensor([[0.4, 0.0, 0.3], [0.5, 0.1, 0.2]], dtype=F64)
+    c.reset(p_d)
+    force = torch.tensor([[5.0, -8.0, 20.0], [-3.0, 0.0, 7.0]], dtype=F64)
+    force_d = torch.tensor([[0.0, 2.0, 10.0], [1.0, 1.0, 1.0]], dtype=F64)
+    for _ in range(2500):
+        p_cmd, info = c.step(force, p_d, None, None, force_d)
+    expected = (force - force_d) / torch.tensor(k, dtype=F64)
+    torch.testing.assert_close(p_cmd - p_d, expected, atol=1e-9, rtol=0)
+    assert set(info) == set(INFO_KEYS) and not any(bool(x.any()) for x in info.values())
+
+
+def _lsim_reference(m, b, k, u, t, x0=(0.0, 0.0)):
+    sys = signal.StateSpace([[0, 1], [-k / m, -b / m]], [[0], [1 / m]], [[1, 0]], [[0]])
+    _, y, _ = signal.lsim(sys, u, t, X0=list(x0), interp=False)  # zero-order hold, like a 500 Hz sampled F
+    return y
+
+
+@pytest.mark.parametrize("task", sorted(PAPER_GAINS))
+def test_step_response_matches_lsim_within_1_percent(task):
+    """A force step on x and a p_d step on y, 2 s; rollout output k is the state at t = (k + 1) dt."""
+    m, b, k = PAPER_GAINS[task]
+    T = 1000
+    t = np.arange(T + 1) * DT
+    force = _zeros(1, T)
+    force[..., 0] = 10.0
+    p_d = _zeros(1, T)
+    p_d[..., 1] = 0.01
+    p, _, _, _ = rollout(_cfg(m, b, k), _zeros(1), p_d, _zeros(1, T), force)
+    ref_x = _lsim_reference(m, b, k, np.full(T + 1, 10.0), t)[1:]
+    ref_y = _lsim_reference(m, b, k, np.full(T + 1, k * 0.01), t)[1:]
+    assert np.abs(p[0, :, 0].numpy() - ref_x).max() <= 0.01 * abs(10.0 / k)
+    assert np.abs(p[0, :, 1].numpy() - ref_y).max() <= 0.01 * 0.01
+
+
+def test_tracking_moving_pd_with_feedforward_matches_lsim():
+    """Sinusoidal p_d with exact v_d, a_d plus a force step: M p'' + B p' + K p = F + M a_d + B v_d + K p_d."""
+    m, b, k = PAPER_GAINS["drawer"]
+    T = 1000
+    t = np.arange(T + 1) * DT
+    w, amp = 2 * np.pi * 0.8, 0.02
+    p_d = _zeros(1, T)
+    v_d = _zeros(1, T)
+    a_d = _zeros(1, T)
+    p_d[0, :, 2] = torch.tensor(amp * np.sin(w * t[:-1]))
+    v_d[0, :, 2] = torch.tensor(amp * w * np.cos(w * t[:-1]))
+    a_d[0, :, 2] = torch.tensor(-amp * w * w * np.sin(w * t[:-1]))
+    force = _zeros(1, T)
+    force[..., 2] = 5.0
+    v0 = v_d[:, 0].clone()
+    p, _, _, _ = rollout(_cfg(m, b, k), _zeros(1), p_d, _zeros(1, T), force, v_d, a_d, v0=v0)
+    u = 5.0 + k * amp * np.sin(w * t) + b * amp * w * np.cos(w * t) - m * amp * w * w * np.sin(w * t)
+    ref = _lsim_reference(m, b, k, u, t, x0=(0.0, amp * w))[1:]
+    err = p[0, :, 2].numpy() - ref
+    assert np.sqrt(np.mean(err ** 2)) <= 0.01 * np.sqrt(np.mean(ref ** 2))
+    # with exact feed-forward and no force the point tracks p_d exactly (no lag B v / K)
+    p0, _, _, _ = rollout(_cfg(m, b, k), _zeros(1), p_d, _zeros(1, T), _zeros(1, T), v_d, a_d, v0=v0)
+    assert float((p0[0, :-1, 2] - p_d[0, 1:, 2]).abs().max()) < 2e-4 * amp / 0.02
+
+
+def test_critically_damped_step_does_not_overshoot():
+    for m, k in ((3.0, 1540.0), (10.0, 5000.0), (1.0, 20000.0)):
+        b = float(critical_damping(m, k))
+        T = 1500
+        p_d = _zeros(1, T)
+        p_d[..., 0] = 0.02
+        force = _zeros(1, T)
+        force[..., 1] = 15.0
+        p, _, _, _ = rollout(_cfg(m, b, k), _zeros(1), p_d, _zeros(1, T), force)
+        x, y = p[0, :, 0], p[0, :, 1]
+        assert float(x.max()) <= 0.02 + 1e-12 and bool((x[1:] >= x[:-1] - 1e-15).all())
+        assert float(y.max()) <= 15.0 / k + 1e-12
+        assert float(x[-1]) > 0.0199  # and it does arrive
+    assert float(damping_ratio(3.0, float(critical_damping(3.0, 1540.0)), 1540.0)) == pytest.approx(1.0)
+
+
+def test_underdamped_does_overshoot_control_case():
+    m, k = 10.0, 5000.0
+    b = 0.3 * float(critical_damping(m, k))
+    T = 1000
+    p_d = _zeros(1, T)
+    p_d[..., 0] = 0.02
+    p, _, _, _ = rollout(_cfg(m, b, k), _zeros(1), p_d, _zeros(1, T), _zeros(1, T))
+    assert float(p[0, :, 0].max()) > 0.021
+
+
+def test_higher_mass_rises_slower():
+    _, b, k = PAPER_GAINS["drawer"]
+    T = 1000
+    p_d = _zeros(1, T)
+    p_d[..., 0] = 0.01
+    rise = {}
+    for m in (3.0, 6.0, 24.0):
+        p, _, _, _ = rollout(_cfg(m, b, k), _zeros(1), p_d, _zeros(1, T), _zeros(1, T))
+        rise[m] = int(torch.nonzero(p[0, :, 0] >= 0.005)[0])  # steps to 50 %
+    assert rise[3.0] < rise[6.0] < rise[24.0]
+    # at equal damping ratio the natural frequency sqrt(K/M) sets the speed: 4x mass -> 2x rise time
+    r = {}
+    for m in (2.0, 8.0):
+        bb = 1.0 * float(critical_damping(m, k))
+        p, _, _, _ = rollout(_cfg(m, bb, k), _zeros(1), p_d, _zeros(1, T), _zeros(1, T))
+        r[m] = int(torch.nonzero(p[0, :, 0] >= 0.005)[0])
+    assert r[8.0] / r[2.0] == pytest.approx(2.0, rel=0.1)
+
+
+def test_force_sign_against_a_table_spring():
+    """F_d_z = +10 N, p_d on the surface: the point goes below p_d and F_z = F_d k_e / (k_e + K)."""
+    m, b, k = PAPER_GAINS["draw"]
+    k_env, z_surf = 2.0e4, 0.10
+    T = 2000
+    p_d = _const(1, T, [0.4, 0.0, z_surf])
+    force_d = _const(1, T, [0.0, 0.0, 10.0])
+
+    def table(p, v, i):  # force BY the table ON the hand: up (+z) when the hand is below the surface
+        f = torch.zeros_like(p)
+        f[:, 2] = k_env * torch.clamp(z_surf - p[:, 2], min=0.0)
+        return f
+
+    p, _, F, _ = rollout(_cfg(m, b, k), p_d[:, 0], p_d, force_d, table)
+    assert float(p[0, -1, 2]) < z_surf
+    assert float(F[0, -1, 2]) == pytest.approx(10.0 * k_env / (k_env + k), rel=1e-6)
+    assert float(p[0, -1, 2] - z_surf) == pytest.approx(-10.0 / (k + k_env), rel=1e-6)
+
+
+# ---- safety limits -----------------------------------------------------------------------------------------
+
+def test_force_limit_stops_motion_into_contact():
+    m, b, k = PAPER_GAINS["door"]
+    cfg = AdmittanceConfig(m, b, k, force_limit_n=30.0, max_deviation_m=None, max_speed_m_s=None)
+    c = AdmittanceController(cfg, batch_size=2)
+    p_d = torch.tensor([[0.5, 0.0, 0.2], [0.5, 0.0, 0.2]], dtype=F64)
+    c.reset(p_d)
+    # env 0: measured 40 N up (> limit) but asks for 80 N: the law would push DOWN, into the contact
+    # env 1: same request with 20 N measured (< limit): it is allowed to push down
+    force = torch.tensor([[0.0, 0.0, 40.0], [0.0, 0.0, 20.0]], dtype=F64)
+    force_d = torch.tensor([[0.0, 0.0, 80.0], [0.0, 0.0, 80.0]], dtype=F64)
+    v_d = torch.tensor([[0.05, 0.0, 0.0], [0.05, 0.0, 0.0]], dtype=F64)  # tangential motion is kept
+    z, x = [float(c.p[0, 2])], [float(c.p[0, 0])]
+    for i in range(300):
+        p_cmd, info = c.step(force, p_d + v_d * DT * i, v_d, None, force_d)
+        z.append(float(p_cmd[0, 2]))
+        x.append(float(p_cmd[0, 0]))
+        assert info["force_limited"].tolist() == [True, False]
+    assert np.all(np.diff(z) >= -1e-15)
+    assert x[-1] > x[0] + 0.01
+    assert float(c.p[1, 2]) < 0.2 - 0.005
+
+
+def test_force_limit_random_directions_never_increase_force():
+    gen = torch.Generator().manual_seed(0)
+    B = 256
+    m, b, k = PAPER_GAINS["wipe"]
+    coef = step_coefficients(*(torch.full((3,), x, dtype=F64) for x in (m, b, k)), DT, force_limit=50.0)
+    p = torch.randn(B, 3, generator=gen, dtype=F64) * 0.01
+    v = torch.randn(B, 3, generator=gen, dtype=F64) * 0.3
+    force = torch.randn(B, 3, generator=gen, dtype=F64) * 60
+    force_d = torch.randn(B, 3, generator=gen, dtype=F64) * 60
+    p_d = torch.randn(B, 3, generator=gen, dtype=F64) * 0.01
+    for skip in (False, True):
+        p_new, v_new, _, _, limited = admittance_step(p, v, force, force_d, p_d, _zeros(B), _zeros(B), coef, skip)
+        f_hat = force / force.norm(dim=-1, keepdim=True)
+        along = ((p_new - p) * f_hat).sum(-1)
+        over = force.norm(dim=-1) > 50.0
+        assert torch.equal(limited, over) and int(over.sum()) > 20
+        assert float(along[over].min()) >= -1e-15
+        free, *_ = admittance_step(p, v, force, force_d, p_d, _zeros(B), _zeros(B), coef._replace(force_limit=None))
+        torch.testing.assert_close(p_new[~over], free[~over], atol=0, rtol=0)
+
+
+def test_speed_and_deviation_clamps():
+    m, b, k = PAPER_GAINS["insertion"]
+    cfg = AdmittanceConfig(m, b, k, max_deviation_m=0.01, max_speed_m_s=0.2, force_limit_n=None)
+    c = AdmittanceController(cfg, batch_size=1)
+    c.reset(torch.zeros(1, 3, dtype=F64))
+    # p_d jumps by 10 cm: the command follows at most at 0.2 m/s
+    p_d = torch.tensor([[0.1, 0.0, 0.0]], dtype=F64)
+    prev = c.p.clone()
+    seen = set()
+    for _ in range(1500):
+        p_cmd, info = c.step(_zeros(1), p_d, None, None, _zeros(1))
+        assert float((p_cmd - prev).norm()) <= 0.2 * DT * (1 + 1e-12)
+        prev = p_cmd
+        seen |= {k for k, x in info.items() if bool(x.any())}
+    assert {"speed_clamped", "deviation_clamped"} <= seen
+    assert float(p_cmd[0, 0]) == pytest.approx(0.1, abs=1e-6)
+    # a large constant force without contact: the compliant offset saturates at max_deviation (norm)
+    c.reset(torch.zeros(1, 3, dtype=F64))
+    f = torch.tensor([[300.0, 300.0, 0.0]], dtype=F64)  # (F / K) = 0.27 m >> 1 cm
+    for _ in range(500):
+        p_cmd, info = c.step(f, _zeros(1), None, None, _zeros(1))
+    assert float(p_cmd.norm()) == pytest.approx(0.01, rel=1e-9)
+    assert bool(info["deviation_clamped"][0])
+    torch.testing.assert_close(p_cmd[0, 0], p_cmd[0, 1])  # norm clamp keeps the direction
+
+
+# ---- differentiability ---------------------------------------------------------------------------------------
+
+def test_gradcheck_single_step_wrt_gains_and_inputs():
+    gen = torch.Generator().manual_seed(1)
+    B = 3
+    args = [torch.randn(B, 3, generator=gen, dtype=F64) * s for s in (0.01, 0.05, 10, 5, 0.01, 0.05, 0.5)]
+    gains = [torch.tensor([3.0, 6.0, 10.0], dtype=F64), torch.tensor([270.0, 550.0, 900.0], dtype=F64),
+             torch.tensor([1540.0, 3000.0, 5000.0], dtype=F64)]
+    inputs = [x.requires_grad_(True) for x in args + gains]
+
+    def f(p, v, force, force_d, p_d, v_d, a_d, m, b, k):
+        coef = step_coefficients(m, b, k, DT, max_deviation=0.05, max_speed=1.0, force_limit=100.0)
+        p_new, v_new, *_ = admittance_step(p, v, force, force_d, p_d, v_d, a_d, coef)
+        return p_new, v_new
+
+    assert torch.autograd.gradcheck(f, inputs)
+
+
+def test_gradcheck_rollout_smooth_path_with_limits_configured():
+    """20 steps along a smooth (sinusoidal) p_d and F, limits configured but inactive, CPU skip path on."""
+    T = 20
+    t = torch.arange(T, dtype=F64) * DT
+    p_d = torch.stack((0.01 * torch.sin(8 * t), 0.005 * torch.cos(5 * t), 0.2 + 0 * t), -1)[None]
+    force = torch.stack((3 * torch.sin(6 * t), 2 + 0 * t, 5 * torch.cos(4 * t)), -1)[None]
+    force_d = _const(1, T, [0.0, 1.0, 4.0])
+    cfg = AdmittanceConfig(*PAPER_GAINS["drawer"])
+    m = torch.full((3,), 6.0, dtype=F64, requires_grad=True)
+    b = torch.full((3,), 550.0, dtype=F64, requires_grad=True)
+    k = torch.full((3,), 3000.0, dtype=F64, requires_grad=True)
+    p0 = p_d[:, 0].clone()
+    p_d = p_d.requires_grad_(True)
+    force = force.requires_grad_(True)
+
+    def f(m, b, k, p_d, force):
+        p, _, _, info = rollout(cfg, p0, p_d, force_d, force, mass=m, damping=b, stiffness=k)
+        assert not any(bool(x.any()) for x in info.values())
+        return p
+
+    assert torch.autograd.gradcheck(f, (m, b, k, p_d, force))
+
+
+def test_gradcheck_through_active_deviation_clamp():
+    """Piecewise smooth: away from the kink the clamp is differentiable as well."""
+    gen = torch.Generator().manual_seed(2)
+    p = (torch.randn(2, 3, generator=gen, dtype=F64) * 0.1).requires_grad_(True)
+    force = (torch.randn(2, 3, generator=gen, dtype=F64) * 10).requires_grad_(True)
+    z = torch.zeros(2, 3, dtype=F64)
+    gains = [torch.full((3,), x, dtype=F64) for x in PAPER_GAINS["wipe"]]
+
+    def f(p, force):
+        coef = step_coefficients(*gains, DT, max_deviation=0.02)
+        p_new, _, dev, *_ = admittance_step(p, z, force, z, z, z, z, coef)
+        assert bool(dev.all())
+        return p_new
+
+    assert torch.autograd.gradcheck(f, (p, force))
+
+
+# ---- controller API -------------------------------------------------------------------------------------------
+
+def test_controller_matches_rollout_and_skip_path_is_exact():
+    gen = torch.Generator().manual_seed(3)
+    B, T = 4, 200
+    cfg = AdmittanceConfig(*PAPER_GAINS["door"], max_deviation_m=0.004, max_speed_m_s=0.3, force_limit_n=40.0)
+    force = torch.randn(B, T, 3, generator=gen, dtype=F64) * 25
+    force_d = torch.randn(B, T, 3, generator=gen, dtype=F64) * 10
+    p_d = torch.randn(B, T, 3, generator=gen, dtype=F64).cumsum(1) * 1e-3
+    p_r, v_r, _, info_r = rollout(cfg, p_d[:, 0], p_d, force_d, force)
+    assert all(bool(x.any()) for x in info_r.values())  # every limit acts somewhere in this run
+    c = AdmittanceController(cfg, B)
+    c.reset(p_d[:, 0])
+    c_noskip = AdmittanceController(cfg, B)
+    c_noskip._skip = False
+    c_noskip.reset(p_d[:, 0])
+    for i in range(T):
+        p_cmd, info = c.step(force[:, i], p_d[:, i], None, None, force_d[:, i])
+        p2, info2 = c_noskip.step(force[:, i], p_d[:, i], None, None, force_d[:, i])
+        assert torch.equal(p_cmd, p_r[:, i]) and torch.equal(p2, p_cmd)
+        for key in INFO_KEYS:
+            assert torch.equal(info[key], info_r[key][:, i]) and torch.equal(info2[key], info[key])
+
+
+def test_per_env_gains_and_masked_reset():
+    cfg = _cfg(*PAPER_GAINS["drawer"])
+    c = AdmittanceController(cfg, batch_size=3)
+    k = torch.tensor([[2000.0] * 3, [3000.0] * 3, [5000.0] * 3], dtype=F64)
+    c.set_gains(stiffness=k)
+    c.reset(torch.zeros(3, 3, dtype=F64))
+    f = torch.tensor([[10.0, 0, 0]] * 3, dtype=F64)
+    for _ in range(4000):
+        p, _ = c.step(f, _zeros(3), None, None, _zeros(3))
+    torch.testing.assert_close(p[:, 0], 10.0 / k[:, 0], atol=1e-9, rtol=0)
+    before = c.p.clone()
+    c.reset(torch.full((3, 3), 0.7, dtype=F64), mask=torch.tensor([False, True, False]))
+    torch.testing.assert_close(c.p[[0, 2]], before[[0, 2]])
+    torch.testing.assert_close(c.p[1], torch.full((3,), 0.7, dtype=F64))
+    assert torch.all(c.v[1] == 0)
+
+
+def test_nan_and_shape_errors_leave_state_unchanged():
+    c = AdmittanceController(AdmittanceConfig(*PAPER_GAINS["wipe"]), batch_size=2)
+    c.reset(torch.ones(2, 3, dtype=F64))
+    bad = _zeros(2)
+    bad[1, 2] = float("nan")
+    for kwargs, name in ((dict(force=bad), "force"), (dict(p_d=bad), "p_d"), (dict(force_d=bad), "force_d")):
+        args = dict(force=_zeros(2), p_d=torch.ones(2, 3, dtype=F64), v_d=None, a_d=None, force_d=_zeros(2))
+        args.update(kwargs)
+        with pytest.raises(ValueError, match=name):
+            c.step(**args)
+        torch.testing.assert_close(c.p, torch.ones(2, 3, dtype=F64))
+    with pytest.raises(ValueError, match=r"p_d must be a tensor of shape \(2, 3\)"):
+        c.step(_zeros(2), torch.zeros(3, 3, dtype=F64), None, None, _zeros(2))
+    with pytest.raises(ValueError, match="mass must be > 0"):
+        c.set_gains(mass=torch.tensor([1.0, 0.0, 1.0]))
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match=r"AdmittanceConfig.mass must be > 0 kg on every axis, got \[6.0, 0.0, 6.0\]"):
+        AdmittanceConfig(mass=[6.0, 0.0, 6.0], damping=550, stiffness=3000)
+    with pytest.raises(ValueError, match="AdmittanceConfig.damping must be >= 0"):
+        AdmittanceConfig(mass=6, damping=-1, stiffness=3000)
+    with pytest.raises(ValueError, match="AdmittanceConfig.stiffness must be >= 0"):
+        AdmittanceConfig(mass=6, damping=550, stiffness=[1, 2, -3])
+    with pytest.raises(ValueError, match="AdmittanceConfig.stiffness must be a number or 3 numbers"):
+        AdmittanceConfig(mass=6, damping=550, stiffness=[1, 2])
+    with pytest.raises(ValueError, match="AdmittanceConfig.dt must be > 0"):
+        AdmittanceConfig(6, 550, 3000, dt=0.0)
+    with pytest.raises(ValueError, match="AdmittanceConfig.force_limit_n must be > 0 or None"):
+        AdmittanceConfig(6, 550, 3000, force_limit_n=-5)
+    with pytest.raises(ValueError, match="AdmittanceConfig.mass must be finite"):
+        AdmittanceConfig(float("nan"), 550, 3000)
+    with pytest.raises(ValueError, match="rot_inertia, rot_damping and rot_stiffness must be all set"):
+        AdmittanceConfig(6, 550, 3000, rot_inertia=0.1)
+    with pytest.raises(ValueError, match=r"unknown keys \['stifness'\]"):
+        AdmittanceConfig.from_dict({"mass": 6, "damping": 550, "stifness": 3000})
+    with pytest.raises(ValueError, match=r"missing required keys \['stiffness'\]"):
+        AdmittanceConfig.from_dict({"mass": 6, "damping": 550})
+    cfg = AdmittanceConfig.from_dict({"mass": [6, 6, 3], "damping": 550, "stiffness": 3000, "force_limit_n": None})
+    assert cfg.mass == (6.0, 6.0, 3.0) and cfg.force_limit_n is None
+    assert AdmittanceConfig.from_dict(cfg.to_dict()) == cfg
+    assert AdmittanceConfig.for_task("door").stiffness == (5000.0,) * 3
+
+
+def test_rotational_channel_steady_state_and_sign():
+    """I w' + B_r w + K_r e_R = tau: a torque about z rotates the command by tau / K_r about +z."""
+    cfg = AdmittanceConfig(*PAPER_GAINS["insertion"], rot_inertia=0.05, rot_damping=4.0, rot_stiffness=20.0,
+                           max_rot_speed_rad_s=None)
+    c = AdmittanceController(cfg, batch_size=2)
+    q_d = geo.rotvec_to_quat(torch.tensor([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]], dtype=F64))
+    c.reset(_zeros(2), q0=q_d)
+    tau = torch.tensor([[0.0, 0.0, 2.0], [0.5, 0.5, -1.0]], dtype=F64)
+    for _ in range(3000):
+        q_cmd, info = c.step_rotation(tau, q_d)
+    err = geo.quat_error(q_cmd, q_d)  # rotvec of R R_d^T, world frame
+    torch.testing.assert_close(err, tau / 20.0, atol=1e-6, rtol=0)
+    assert not bool(info["rot_speed_clamped"].any())
+    off = AdmittanceController(AdmittanceConfig(*PAPER_GAINS["insertion"]), batch_size=1)
+    with pytest.raises(ValueError, match="rotational channel is off"):
+        off.step_rotation(tau[:1], q_d[:1])
