@@ -1,0 +1,264 @@
+"""``admitdiff report``: a Markdown report over evaluation results folders, in the shape of the paper's results.
+
+- success-rate table per task and method (the paper's Table II) with Wilson 95 % intervals;
+- contact-force box plot per task and method (the paper's Fig. of contact force mean/std);
+- force tracking on ``drawer``: desired chunk points (10 Hz), interpolated desired (500 Hz), measured;
+- door-opening contact force mean and std over normalized episode time;
+- rollout video links;
+- the project's targets checked against the numbers, and what is missing from the folders.
+
+Plots are matplotlib PNGs (Agg backend). A missing or partial results file is reported, not fatal.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from admitdiff import keys
+from admitdiff.evaluation.metrics import CONTACT_THRESHOLD_N
+from admitdiff.evaluation.results import METHOD_LABELS, METHODS, RunResults, atomic_write_bytes
+
+TASK_LABELS = {"insertion": "Insertion", "door": "DoorOpening", "drawer": "Dragging", "wipe": "Wiping",
+               "draw": "Drawing"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _fmt_rate(s: dict) -> str:
+    if not s["trials"]:
+        return "–"
+    lo, hi = s["wilson95"]
+    return f"{100 * s['success_rate']:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}] (n={s['trials']})"
+
+
+def _cells(runs: list[RunResults]) -> dict[tuple[str, str], RunResults]:
+    cells = {}
+    for r in runs:
+        if r.task and r.method:
+            cells[(r.task, r.method)] = r
+    return cells
+
+
+def success_table(cells) -> str:
+    tasks = [t for t in keys.TASKS if any(t == c[0] for c in cells)]
+    methods = [m for m in METHODS if any(m == c[1] for c in cells)]
+    head = "| Method | " + " | ".join(TASK_LABELS[t] for t in tasks) + " | Average |"
+    lines = [head, "|" + "---|" * (len(tasks) + 2)]
+    for m in methods:
+        rates, row = [], []
+        for t in tasks:
+            r = cells.get((t, m))
+            if r is None:
+                row.append("–")
+                continue
+            s = r.summary()
+            row.append(_fmt_rate(s))
+            if s["trials"]:
+                rates.append(s["success_rate"])
+        avg = f"{100 * np.mean(rates):.0f}%" if rates else "–"
+        lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(row) + f" | {avg} |")
+    return "\n".join(lines)
+
+
+def force_table(cells) -> str:
+    tasks = [t for t in keys.TASKS if any(t == c[0] for c in cells)]
+    methods = [m for m in METHODS if any(m == c[1] for c in cells)]
+    lines = ["| Method | " + " | ".join(TASK_LABELS[t] for t in tasks) + " |", "|" + "---|" * (len(tasks) + 1)]
+    for m in methods:
+        row = []
+        for t in tasks:
+            r = cells.get((t, m))
+            s = r.summary() if r else None
+            row.append("–" if not s or not math.isfinite(s["force_mean_n"]) else
+                       f"{s['force_mean_n']:.1f} ± {s['force_std_n']:.1f}")
+        lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def _contact_samples(run: RunResults) -> np.ndarray:
+    """|F| of every contact sample in the run's traces, else the per-episode mean contact force."""
+    vals = []
+    for tr in run.traces().values():
+        f = np.linalg.norm(tr["force"], axis=1)
+        vals.append(f[f > CONTACT_THRESHOLD_N])
+    if vals:
+        return np.concatenate(vals)
+    return np.asarray([r["force_mean_n"] for r in run.rows if math.isfinite(r["force_mean_n"])])
+
+
+def plot_force_boxes(cells, out: Path) -> Path | None:
+    tasks = [t for t in keys.TASKS if any(t == c[0] for c in cells)]
+    if not tasks:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.4), squeeze=False)
+    for ax, t in zip(axes[0], tasks):
+        data, labels = [], []
+        for m in METHODS:
+            r = cells.get((t, m))
+            if r is not None:
+                data.append(_contact_samples(r))
+                labels.append(m)
+        ax.boxplot([d if d.size else np.array([np.nan]) for d in data], showfliers=False)
+        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=30, fontsize=7)
+        ax.set_title(TASK_LABELS[t])
+        ax.set_ylabel("contact force |F| (N)")
+    fig.tight_layout()
+    path = out / "contact_force_boxplot.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_drawer_tracking(cells, out: Path) -> Path | None:
+    run = cells.get(("drawer", "admitdiff"))
+    if run is None:
+        return None
+    traces = run.traces()
+    if not traces:
+        return None
+    tr = traces[sorted(traces)[0]]
+    dt = float(tr["dt"])
+    t = np.arange(len(tr["force"])) * dt
+    n_sub = keys.SUBSTEPS
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.plot(t, tr["force"][:, i], label="measured F", lw=1)
+        ax.plot(t, tr["force_d"][:, i], label="interpolated F_d (500 Hz)", lw=1)
+        ax.plot(t[n_sub - 1::n_sub], tr["force_d"][n_sub - 1::n_sub, i], "o", ms=3, label="desired chunk points (10 Hz)")
+        ax.set_ylabel(f"F_{'xyz'[i]} (N)")
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle("Dragging: force tracking (world frame, force by the environment on the hand)")
+    fig.tight_layout()
+    path = out / "drawer_force_tracking.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_door_force_over_time(cells, out: Path, bins: int = 100) -> Path | None:
+    runs = [(m, cells[("door", m)]) for m in METHODS if ("door", m) in cells]
+    if not runs:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    grid = np.linspace(0, 1, bins)
+    plotted = False
+    for m, run in runs:
+        curves = []
+        for tr in run.traces().values():
+            f = np.linalg.norm(tr["force"], axis=1)
+            if len(f) < 2:
+                continue
+            curves.append(np.interp(grid, np.linspace(0, 1, len(f)), f))
+        if not curves:
+            continue
+        c = np.stack(curves)
+        mu, sd = c.mean(0), c.std(0)
+        ax.plot(grid, mu, label=METHOD_LABELS[m])
+        ax.fill_between(grid, mu - sd, mu + sd, alpha=0.2)
+        plotted = True
+    if not plotted:
+        plt.close(fig)
+        return None
+    ax.set_xlabel("normalized episode time")
+    ax.set_ylabel("|F| (N)")
+    ax.set_title("DoorOpening: contact force mean ± std")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "door_force_over_time.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def check_targets(cells) -> list[str]:
+    """The project's goals: AdmitDiff succeeds at least as often as each baseline on every task, and its
+    mean contact force is at least 40 % below the average of DP and CP across the tasks."""
+    notes = []
+    ratios = []
+    for t in keys.TASKS:
+        ours = cells.get((t, "admitdiff"))
+        if ours is None:
+            continue
+        so = ours.summary()
+        for b in ("dp", "cp"):
+            base = cells.get((t, b))
+            if base is None:
+                notes.append(f"{TASK_LABELS[t]}: no {b} run to compare with.")
+                continue
+            sb = base.summary()
+            verdict = "meets" if so["success_rate"] >= sb["success_rate"] else "FALLS SHORT of"
+            notes.append(f"{TASK_LABELS[t]}: AdmitDiff {100 * so['success_rate']:.0f}% {verdict} "
+                         f"{METHOD_LABELS[b]} {100 * sb['success_rate']:.0f}%.")
+        fb = [cells[(t, b)].summary()["force_mean_n"] for b in ("dp", "cp") if (t, b) in cells]
+        fb = [x for x in fb if math.isfinite(x)]
+        if fb and math.isfinite(so["force_mean_n"]):
+            ratios.append(1.0 - so["force_mean_n"] / float(np.mean(fb)))
+    if ratios:
+        red = 100 * float(np.mean(ratios))
+        verdict = "meets" if red >= 40 else "FALLS SHORT of"
+        notes.append(f"Mean contact force reduction vs the average of DP and CP: {red:.1f}% "
+                     f"({verdict} the 40% goal; the paper reports 48.8%).")
+    return notes
+
+
+def build_report(run_dirs: list[str | Path], out_dir: str | Path) -> Path:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, problems = [], []
+    for d in run_dirs:
+        p = Path(d)
+        if not p.is_dir():
+            problems.append(f"{p}: not a folder")
+            continue
+        # a folder of runs, or one run
+        subs = [s for s in sorted(p.iterdir()) if (s / "meta.json").exists() or (s / "episodes.csv").exists()]
+        for s in subs or [p]:
+            r = RunResults(s)
+            problems.extend(r.problems)
+            if r.rows or r.meta:
+                runs.append(r)
+    cells = _cells(runs)
+    md = ["# admitdiff evaluation report", ""]
+    md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), ""]
+    md += ["## Success rate (paper Table II shape; Wilson 95 % interval in brackets)", "", success_table(cells), ""]
+    md += ["## Contact force (N, mean ± std of per-episode contact-only means)", "", force_table(cells), ""]
+    for title, path in (("Contact force per task and method", plot_force_boxes(cells, out)),
+                        ("Force tracking on Dragging (drawer)", plot_drawer_tracking(cells, out)),
+                        ("DoorOpening force over time", plot_door_force_over_time(cells, out))):
+        md.append(f"## {title}")
+        md.append("")
+        md.append(f"![{title}]({path.name})" if path else "_not available: no matching run with traces_")
+        md.append("")
+    vids = [(r, v) for r in runs for v in r.videos()]
+    md.append("## Rollout videos")
+    md.append("")
+    md += [f"- {r.task} / {r.method}: [{v.name}]({os.path.relpath(v.resolve(), out.resolve())})" for r, v in vids] or \
+        ["_none recorded (run `admitdiff eval ... --video`)_"]
+    md.append("")
+    md.append("## Targets")
+    md.append("")
+    md += [f"- {n}" for n in check_targets(cells)] or ["- no AdmitDiff run to check"]
+    md.append("")
+    if problems:
+        md.append("## Missing or partial results")
+        md.append("")
+        md += [f"- {p}" for p in problems]
+        md.append("")
+    path = out / "report.md"
+    atomic_write_bytes(path, "\n".join(md).encode())
+    return path

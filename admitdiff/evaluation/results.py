@@ -1,0 +1,165 @@
+"""The results folder of one evaluation run (one task x one method), written by ``admitdiff eval``.
+
+    results/<run>/
+        meta.json          task, method, mode, policy dir, seeds, trials, commit, wall time, versions
+        episodes.csv       one row per episode: seed, success, duration, contact-force stats, RMSE, jerk, latency
+        summary.json       aggregates: success rate with its Wilson 95 % interval, mean force stats, RMSE
+        traces/ep_<seed>.npz   500 Hz traces: force, force_d, pos_d, pos_cmd, pos (each (T, 3)), dt
+        videos/ep_<seed>.mp4   global-camera rollout videos (with --video)
+
+Every file is written atomically (temp file + rename), so an interrupted run leaves whole files only.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from admitdiff.evaluation.metrics import wilson_interval
+
+EPISODE_FIELDS = ("seed", "success", "duration_s", "contact_fraction", "force_mean_n", "force_std_n",
+                  "force_peak_n", "tracking_rmse_n", "jerk_rms", "latency_ms_p50")
+METHODS = ("dp", "cp", "admitdiff_wo_fc", "admitdiff")
+METHOD_LABELS = {"dp": "Diffusion policy", "cp": "Consistency policy", "admitdiff_wo_fc": "AdmitDiff w/o FC",
+                 "admitdiff": "AdmitDiff (ours)"}
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, default=_json_default) + "\n").encode())
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def write_episodes_csv(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(EPISODE_FIELDS), extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    atomic_write_bytes(path, buf.getvalue().encode())
+
+
+def read_episodes_csv(path: Path) -> list[dict]:
+    out = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            row = {}
+            for k, v in r.items():
+                if k == "success":
+                    row[k] = v in ("True", "true", "1")
+                elif k == "seed":
+                    row[k] = int(v)
+                else:
+                    row[k] = float(v) if v not in ("", "nan") else math.nan
+            out.append(row)
+    return out
+
+
+def write_traces(path: Path, dt: float, **traces: np.ndarray) -> None:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, dt=np.float64(dt), **{k: np.asarray(v, np.float32) for k, v in traces.items()})
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _nanmean(xs) -> float:
+    a = np.asarray([x for x in xs if x is not None], dtype=np.float64)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else math.nan
+
+
+def summarize(rows: list[dict]) -> dict:
+    n = len(rows)
+    k = sum(bool(r["success"]) for r in rows)
+    lo, hi = wilson_interval(k, n) if n else (0.0, 1.0)
+    return {
+        "trials": n, "successes": k, "success_rate": k / n if n else math.nan,
+        "wilson95": [lo, hi],
+        "force_mean_n": _nanmean(r["force_mean_n"] for r in rows),
+        "force_std_n": _nanmean(r["force_std_n"] for r in rows),
+        "force_peak_n": _nanmean(r["force_peak_n"] for r in rows),
+        "tracking_rmse_n": _nanmean(r["tracking_rmse_n"] for r in rows),
+        "jerk_rms": _nanmean(r["jerk_rms"] for r in rows),
+        "latency_ms_p50": _nanmean(r["latency_ms_p50"] for r in rows),
+        "duration_s": _nanmean(r["duration_s"] for r in rows),
+    }
+
+
+class RunResults:
+    """A read view of one results folder; tolerant: what is missing is listed in ``problems``."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.problems: list[str] = []
+        self.meta: dict = {}
+        self.rows: list[dict] = []
+        meta = self.root / "meta.json"
+        if meta.is_file():
+            try:
+                self.meta = json.loads(meta.read_text())
+            except json.JSONDecodeError as e:
+                self.problems.append(f"{meta}: unreadable ({e})")
+        else:
+            self.problems.append(f"{meta}: missing")
+        eps = self.root / "episodes.csv"
+        if eps.is_file():
+            try:
+                self.rows = read_episodes_csv(eps)
+            except (ValueError, KeyError, csv.Error) as e:
+                self.problems.append(f"{eps}: unreadable ({e})")
+        else:
+            self.problems.append(f"{eps}: missing")
+        want = self.meta.get("trials")
+        if want is not None and self.rows and len(self.rows) < int(want):
+            self.problems.append(f"{eps}: partial ({len(self.rows)} of {want} episodes)")
+
+    @property
+    def task(self) -> str | None:
+        return self.meta.get("task")
+
+    @property
+    def method(self) -> str | None:
+        return self.meta.get("method")
+
+    def summary(self) -> dict:
+        return summarize(self.rows)
+
+    def traces(self) -> dict[int, dict[str, np.ndarray]]:
+        out = {}
+        for p in sorted((self.root / "traces").glob("ep_*.npz")):
+            try:
+                with np.load(p) as z:
+                    out[int(p.stem.split("_")[1])] = {k: z[k] for k in z.files}
+            except (OSError, ValueError) as e:
+                self.problems.append(f"{p}: unreadable ({e})")
+        return out
+
+    def videos(self) -> list[Path]:
+        return sorted((self.root / "videos").glob("*.mp4"))

@@ -1,0 +1,45 @@
+"""`admitdiff report` builds from a small results folder: every plot, the table, and what is missing."""
+
+import numpy as np
+
+from admitdiff.evaluation.report import build_report
+from admitdiff.evaluation.results import atomic_write_json, write_episodes_csv, write_traces
+
+
+def _run(root, task, method, successes, trials, force_level, write_rows=None):
+    rng = np.random.default_rng(0)
+    rows = []
+    for s in range(trials):
+        rows.append(dict(seed=1000 + s, success=s < successes, duration_s=3.0, contact_fraction=0.5,
+                         force_mean_n=force_level, force_std_n=1.0, force_peak_n=2 * force_level,
+                         tracking_rmse_n=0.8, jerk_rms=1.0, latency_ms_p50=2.0))
+        n = 400
+        f = np.zeros((n, 3))
+        f[100:, 0] = force_level + rng.normal(0, 0.3, n - 100)
+        write_traces(root / "traces" / f"ep_{1000 + s}.npz", 0.002, force=f, force_d=np.full((n, 3), force_level),
+                     pos=np.zeros((n, 3)), pos_d=np.zeros((n, 3)), pos_cmd=np.zeros((n, 3)))
+    atomic_write_json(root / "meta.json", {"task": task, "method": method, "trials": trials})
+    write_episodes_csv(root / "episodes.csv", rows[: write_rows or trials])
+
+
+def test_report_builds_every_plot_and_flags_partial_results(tmp_path):
+    res = tmp_path / "results"
+    for task in ("drawer", "door"):
+        _run(res / f"{task}_dp", task, "dp", 14, 20, 9.0)
+        _run(res / f"{task}_cp", task, "cp", 15, 20, 8.0)
+        _run(res / f"{task}_admitdiff", task, "admitdiff", 19, 20, 4.0)
+    _run(res / "door_wo", "door", "admitdiff_wo_fc", 16, 20, 7.0, write_rows=12)  # partial
+    (res / "broken").mkdir()
+    atomic_write_json(res / "broken" / "meta.json", {"task": "wipe", "method": "dp"})  # no episodes.csv
+    out = tmp_path / "report"
+    path = build_report([res], out)
+    text = path.read_text()
+    for png in ("contact_force_boxplot.png", "drawer_force_tracking.png", "door_force_over_time.png"):
+        assert (out / png).stat().st_size > 1000
+        assert png in text
+    assert "95% [" in text or "95 %" in text
+    assert "Dragging" in text and "DoorOpening" in text
+    assert "partial (12 of 20 episodes)" in text
+    assert "episodes.csv: missing" in text
+    # AdmitDiff 4 N vs the baselines' mean of 9 and 8 N -> 1 - 4/8.5 = 52.9 % reduction: meets the 40 % goal
+    assert "52.9%" in text and "meets the 40% goal" in text
