@@ -20,8 +20,10 @@ import torch
 
 from admitdiff import geometry as geo
 from admitdiff import keys
+from admitdiff.control import admittance_numba
 from admitdiff.control.admittance import AdmittanceConfig, AdmittanceController
 from admitdiff.control.interpolate import Chunk, interpolate
+from admitdiff.sim import kernels
 
 MODES = ("admittance", "position")
 
@@ -52,14 +54,19 @@ class Executor:
         # substep k ends at (k + 1) dt: the new point is reached at the end of the policy step
         self._t = torch.arange(1, self.substeps + 1, dtype=torch.float64) * dt
         self._t_end = float(self.substeps * dt)
-        self._F = torch.zeros(1, 3, dtype=torch.float64)
+        # the 500 Hz loop runs the compiled single-env step of the same law (control.admittance_numba);
+        # the torch controller holds the state between policy steps and is the batched/differentiable reference
+        mass, damping, stiffness = (g.reshape(-1, 3)[0].numpy() for g in self.controller.gains)
+        self._coef = admittance_numba.coefficients(mass, damping, stiffness, admittance.dt)
+        self._lim = admittance_numba.limits(admittance.max_deviation_m, admittance.max_speed_m_s,
+                                            admittance.force_limit_n)
         self.reset()
 
     def reset(self) -> None:
         """Start from the robot's current pose: the desired point = the current EE pose, fingers, zero force."""
         r = self.sim.robot
         self.last_point = self.current_point()
-        self.controller.reset(torch.as_tensor(r.ee_pos().copy(), dtype=torch.float64).view(1, 3))
+        self.controller.reset(None, torch.as_tensor(r.ee_pos().copy(), dtype=torch.float64).view(1, 3))
 
     def current_point(self) -> np.ndarray:
         """(28,) the action that would hold the robot where it is (measured pose, finger positions, F)."""
@@ -83,35 +90,46 @@ class Executor:
         p_d, v_d, a_d = des.pos[0], des.vel[0], des.acc[0]                 # (50, 3)
         f_d = des.force[0]
         quats = des.quat[0].numpy()
-        fingers = des.fingers[0].numpy()
+        lo_f, hi_f = self.sim.robot.finger_range[:, 0], self.sim.robot.finger_range[:, 1]
+        fingers = np.clip(des.fingers[0].numpy(), lo_f, hi_f)
 
         sim, r, ctrl = self.sim, self.sim.robot, self.controller
         n = self.substeps
         tr_f, tr_cmd, tr_pos = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-        limits = {"deviation_clamped": 0, "speed_clamped": 0, "force_limited": 0, "workspace_clamped": 0}
-        F = self._F
+        flags = np.zeros(3, np.int64)
+        ws = 0
         admit = self.mode == "admittance"
+        p_d_np, v_d_np, a_d_np, f_d_np = p_d.numpy(), v_d.numpy(), a_d.numpy(), f_d.numpy()
+        p, v = ctrl.p[0].numpy().copy(), ctrl.v[0].numpy().copy()
+        cf, cd, cs = self._coef
+        dt, lim = self.config.dt, self._lim
+        lo, hi = r.lo, r.hi
+        f_now = r._wrench_filt  # filtered wrench, updated in place after every physics step
+        ee = r.data.site_xpos[r.site]
         for k in range(n):
-            f_now = r.wrench()[:3]
-            tr_f[k] = f_now
+            tr_f[k] = f_now[:3]
             if admit:
-                F[0] = torch.from_numpy(f_now)
-                p, info = ctrl.step(F, p_d[k:k + 1], v_d[k:k + 1], a_d[k:k + 1], f_d[k:k + 1])
-                cmd = p[0].numpy()
-                for key, flag in info.items():
-                    if bool(flag[0]):
-                        limits[key] += 1
+                if not admittance_numba.step(p, v, f_now[:3], f_d_np[k], p_d_np[k], v_d_np[k], a_d_np[k],
+                                             cf, cd, cs, dt, lim, flags):
+                    raise FloatingPointError(f"admittance state became non-finite (F={f_now[:3]}, p_d={p_d_np[k]})")
+                cmd = p.copy()
             else:
-                cmd = p_d[k].numpy()
-            clipped = np.clip(cmd, r.lo, r.hi)
-            if not np.array_equal(clipped, cmd):
-                limits["workspace_clamped"] += 1
-            r.target_pos = clipped
+                cmd = p_d_np[k].copy()
+            ws += kernels.clamp_box(cmd, lo, hi)
+            r.target_pos = cmd
             r.target_quat = quats[k]
-            r.finger_target = np.clip(fingers[k], r.finger_range[:, 0], r.finger_range[:, 1])
-            tr_cmd[k] = clipped
+            r.finger_target = fingers[k]
+            tr_cmd[k] = cmd
             sim.step(1)
-            tr_pos[k] = r.ee_pos()
+            tr_pos[k] = ee
+        if admit:
+            ctrl.p[0] = torch.from_numpy(p)
+            ctrl.v[0] = torch.from_numpy(v)
+        else:  # position mode: the compliant point follows p_d, so a switch to admittance starts there
+            ctrl.p[0] = torch.from_numpy(p_d_np[-1])
+            ctrl.v[0] = 0.0
+        limits = {"deviation_clamped": int(flags[0]), "speed_clamped": int(flags[1]),
+                  "force_limited": int(flags[2]), "workspace_clamped": int(ws)}
         self.last_point = point
         return StepTrace(force=tr_f, force_desired=f_d.numpy().copy(), pos_cmd=tr_cmd,
                          pos_desired=p_d.numpy().copy(), pos=tr_pos, limits=limits)

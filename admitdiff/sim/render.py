@@ -13,6 +13,9 @@ from __future__ import annotations
 
 
 
+import atexit
+import weakref
+
 import mujoco
 import numpy as np
 
@@ -33,6 +36,9 @@ class Cameras:
             self.ids[c] = cid
         self.size = int(size)
         self._renderer = mujoco.Renderer(model, self.size, self.size) if self.cameras else None
+        # free the GL context before interpreter teardown (EGL __del__ at exit otherwise prints errors)
+        ref = weakref.ref(self)
+        atexit.register(lambda: ref() is not None and ref().close())
         self.option = mujoco.MjvOption()
         if fast:
             self.option.geomgroup[:] = CAMERA_GEOM_GROUPS

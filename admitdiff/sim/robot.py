@@ -3,7 +3,7 @@ targets, and the wrist F/T reading (gravity-compensated, optionally low-pass fil
 
 Control at every 500 Hz physics step (``Robot.control_step``)::
 
-    EE target (pos m, quat wxyz, world)  ──speed limit──►  x_cmd  ──DLS IK on a kinematic copy──►  q_cmd
+    EE target (pos m, quat wxyz, world)  ──speed limit──►  x_cmd  ──DLS IK (compiled kinematics)──►  q_cmd
     q_cmd ──► UR5e position actuators          finger targets (rad) ──► LEAP position actuators
 
 The IK runs on a private kinematic ``MjData`` seeded with the previous joint COMMAND (not the
@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 
 from admitdiff import keys
+from admitdiff.sim import kernels
 
 
 class UnreachableTargetError(ValueError):
@@ -100,6 +101,7 @@ class Robot:
         self.finger_qadr = model.jnt_qposadr[self.finger_jnt]
         self.finger_act = np.array([np.where(model.actuator_trnid[:, 0] == j)[0][0] for j in self.finger_jnt])
         self.arm_range = model.jnt_range[self.arm_jnt].copy()
+        self._q_lo, self._q_hi = self.arm_range[:, 0].copy(), self.arm_range[:, 1].copy()
         self.finger_range = model.jnt_range[self.finger_jnt].copy()
         self.site = mujoco.mj_name2id(model, J.mjOBJ_SITE, "ft_site")
         self.ft_body = model.site_bodyid[self.site]
@@ -108,19 +110,13 @@ class Robot:
         self.force_adr = slice(model.sensor_adr[fs], model.sensor_adr[fs] + 3)
         self.torque_adr = slice(model.sensor_adr[ts], model.sensor_adr[ts] + 3)
         self.tip_sites = _ids(model, J.mjOBJ_SITE, [f"{t}_tip_site" for t in keys.FINGERTIPS])
-        # kinematic copy for IK (never stepped)
-        self.kin = mujoco.MjData(model)
-        self._jac = np.zeros((6, model.nv))
-        self._wlin, self._wrot = np.eye(3), self.cfg.ik_rot_weight
+        self.chain = kernels.ArmChain.from_model(model, self.site, self.arm_jnt)
+        self._tau_ff = np.zeros(6)
         self._wrench_buf = np.zeros(6)
+        self._wrench_filt = np.zeros(6)
+        self._f0, self._t0 = int(model.sensor_adr[fs]), int(model.sensor_adr[ts])
         self._weight = model.body_subtreemass[self.ft_body] * model.opt.gravity  # (3,) N, sensed subtree weight
-        self._e = np.zeros(6)
-        self._J = np.zeros((6, 6))
-        self._A = np.zeros((6, 6))
-        self._y = np.zeros(6)
-        self._tq = np.zeros(3)
-        self._cmd_mat = np.zeros((3, 3))
-        self._eye6 = np.eye(6)
+        self._target_R9 = np.zeros(9)
         self._dadr = slice(int(self.arm_dadr[0]), int(self.arm_dadr[0]) + 6)
         if not np.array_equal(self.arm_dadr, np.arange(self.arm_dadr[0], self.arm_dadr[0] + 6)):
             raise RuntimeError("arm dofs must be contiguous")
@@ -133,14 +129,14 @@ class Robot:
         d = self.data
         self.q_cmd = d.qpos[self.arm_qadr].copy()
         self.target_pos, self.target_quat = self.ee_pos().copy(), self.ee_quat().copy()
-        self.cmd_pos, self.cmd_quat = self.target_pos.copy(), self.target_quat.copy()
+        self.cmd_pos, self.cmd_R = self.target_pos.copy(), self.ee_mat().copy()
         self.finger_target = d.qpos[self.finger_qadr].copy()
         d.ctrl[self.arm_act] = self.q_cmd
         d.ctrl[self.finger_act] = self.finger_target
         d.qfrc_applied[:] = 0.0
         self._ik_fast(self.q_cmd, self.cmd_pos, self.ee_mat().copy())  # sets the payload feed-forward
         mujoco.mj_forward(self.model, d)  # sensors consistent with the new controls
-        self._wrench_filt = self.wrench_raw()
+        self._wrench_filt[:] = self.wrench_raw()
 
     # ------------------------------------------------------------------ readings
     def ee_pos(self, data: mujoco.MjData | None = None) -> np.ndarray:
@@ -164,24 +160,15 @@ class Robot:
     def wrench_raw(self) -> np.ndarray:
         """(6,) [F N | τ N·m] exerted BY the environment ON the hand, world frame, weight removed, unfiltered.
 
-        Torque is about the F/T site origin.
+        Torque is about the F/T site origin. The sensor reports the wrench the PARENT applies to hold the
+        subtree: statics give f_sensor = −F_env − weight; ``sim.kernels.wrench_update`` flips it to the
+        env-on-hand convention and removes the weight at the subtree's current centre of mass.
         """
         d = self.data
-        R = d.site_xmat[self.site].reshape(3, 3)
-        out = self._wrench_buf
-        sd = d.sensordata
-        # The sensor reports the wrench the PARENT applies to hold the subtree: statics give
-        # f_sensor = −F_env − weight. Flip to the env-on-hand convention and remove the weight.
-        np.dot(R, sd[self.force_adr], out=out[:3])
-        np.dot(R, sd[self.torque_adr], out=out[3:])
-        np.negative(out, out=out)
-        out[:3] -= self._weight
-        lx, ly, lz = d.subtree_com[self.ft_body] - d.site_xpos[self.site]   # site -> subtree COM, m
-        wx, wy, wz = self._weight
-        out[3] -= ly * wz - lz * wy
-        out[4] -= lz * wx - lx * wz
-        out[5] -= lx * wy - ly * wx
-        return out.copy()
+        scratch = self._wrench_filt.copy()
+        kernels.wrench_update(d.sensordata, self._f0, self._t0, d.site_xmat[self.site], d.site_xpos[self.site],
+                              d.subtree_com[self.ft_body], self._weight, 0.0, scratch, self._wrench_buf)
+        return self._wrench_buf.copy()
 
     def wrench(self, frame: str = "world") -> np.ndarray:
         """Filtered wrench (6,), in ``frame`` 'world' or 'ee' (the F/T site frame)."""
@@ -195,12 +182,10 @@ class Robot:
 
     def update_wrench_filter(self, dt: float) -> None:
         """First-order low-pass y += a (x − y), a = dt / (RC + dt), RC = 1 / (2π f_c). Call once per physics step."""
-        raw = self.wrench_raw()
-        if self.cfg.ft_cutoff_hz is None:
-            self._wrench_filt = raw
-            return
-        a = dt / (1.0 / (2 * np.pi * self.cfg.ft_cutoff_hz) + dt)
-        self._wrench_filt += a * (raw - self._wrench_filt)
+        d = self.data
+        a = 1.0 if self.cfg.ft_cutoff_hz is None else dt / (1.0 / (2 * np.pi * self.cfg.ft_cutoff_hz) + dt)
+        kernels.wrench_update(d.sensordata, self._f0, self._t0, d.site_xmat[self.site], d.site_xpos[self.site],
+                              d.subtree_com[self.ft_body], self._weight, a, self._wrench_filt, self._wrench_buf)
 
     # ------------------------------------------------------------------ targets
     def set_ee_target(self, pos, quat) -> None:
@@ -229,102 +214,56 @@ class Robot:
         self.finger_target = np.clip(q, self.finger_range[:, 0], self.finger_range[:, 1])
 
     # ------------------------------------------------------------------ control
-    def _limit_command(self, dt: float) -> None:
-        """Move the commanded pose toward the target within the Cartesian speed limits."""
-        dp = self.target_pos - self.cmd_pos
-        step = self.cfg.max_speed * dt
-        n = np.linalg.norm(dp)
-        self.cmd_pos = self.target_pos.copy() if n <= step else self.cmd_pos + dp * (step / n)
-        err = np.zeros(3)
-        mujoco.mju_subQuat(err, self.target_quat, self.cmd_quat)
-        ang = np.linalg.norm(err)
-        astep = self.cfg.max_ang_speed * dt
-        if ang <= astep:
-            self.cmd_quat = self.target_quat.copy()
-        else:
-            q = self.cmd_quat.copy()
-            mujoco.mju_quatIntegrate(q, err / ang, astep)
-            self.cmd_quat = q
+    def _ik_fast(self, q: np.ndarray, pos: np.ndarray, R_des: np.ndarray) -> np.ndarray:
+        """One DLS step toward (pos, R_des) from seed q (compiled kernel, ``sim.kernels``), and the payload
+        feed-forward: hold the sensed subtree's weight through the arm joints (as a UR controller's payload
+        setting), so the hand does not make the wrist sag. These are joint torques upstream of the sensor:
+        they do not change the F/T reading."""
+        c, d = self.chain, self.data
+        lever = d.subtree_com[self.ft_body] - d.site_xpos[self.site]   # site -> subtree COM, m
+        q = kernels.ik_step(q, pos, R_des, c.body_pos, c.body_R, c.joint, c.axis, c.site_pos, c.site_R,
+                            self.cfg.ik_rot_weight, self.cfg.ik_damping, self._q_lo, self._q_hi,
+                            self._weight, lever, self._tau_ff)
+        d.qfrc_applied[self._dadr] = self._tau_ff
+        return q
+
+    @property
+    def cmd_quat(self) -> np.ndarray:
+        """The commanded orientation (after the speed limit) as a quaternion (w, x, y, z)."""
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, self.cmd_R.reshape(9))
+        return q
+
+    def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """EE site (pos (3,) m, R (3, 3)) of arm joints q, world frame (compiled kinematics)."""
+        c = self.chain
+        pos, R, J = np.zeros(3), np.zeros((3, 3)), np.zeros((6, 6))
+        kernels.fk_jac(np.asarray(q, float), c.body_pos, c.body_R, c.joint, c.axis, c.site_pos, c.site_R, pos, R, J)
+        return pos, R
 
     def _ik_iterate(self, q: np.ndarray, pos: np.ndarray, quat: np.ndarray, iters: int) -> tuple[np.ndarray, float, float]:
-        """DLS iterations on the kinematic copy from seed q; returns (q, pos error m, rot error rad)."""
-        m, kin = self.model, self.kin
-        jac = self._jac
-        lam2 = self.cfg.ik_damping ** 2
-        w = self.cfg.ik_rot_weight
+        """DLS iterations from seed q toward (pos, quat); returns (q, pos error m, rot error rad)."""
+        R_des = np.zeros(9)
+        mujoco.mju_quat2Mat(R_des, quat)
+        R_des = R_des.reshape(3, 3)
+        saved = self.data.qfrc_applied[self._dadr].copy()  # an offline solve must not change the applied torques
         for _ in range(iters):
-            kin.qpos[self.arm_qadr] = q
-            mujoco.mj_kinematics(m, kin)
-            mujoco.mj_comPos(m, kin)
-            e_pos = pos - kin.site_xpos[self.site]
-            cur = np.zeros(4)
-            mujoco.mju_mat2Quat(cur, kin.site_xmat[self.site])
-            e_rot = quat_error(quat, cur)
-            mujoco.mj_jacSite(m, kin, jac[:3], jac[3:], self.site)
-            J = jac[:, self.arm_dadr].copy()
-            J[3:] *= w
-            e = np.concatenate([e_pos, w * e_rot])
-            dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), e)
-            q = np.clip(q + dq, self.arm_range[:, 0], self.arm_range[:, 1])
-        kin.qpos[self.arm_qadr] = q
-        mujoco.mj_kinematics(m, kin)
-        cur = np.zeros(4)
-        mujoco.mju_mat2Quat(cur, kin.site_xmat[self.site])
-        return q, float(np.linalg.norm(pos - kin.site_xpos[self.site])), float(np.linalg.norm(quat_error(quat, cur)))
-
-    def _ik_fast(self, q: np.ndarray, pos: np.ndarray, R_des: np.ndarray) -> np.ndarray:
-        """One DLS step toward (pos, R_des) from seed q; the 500 Hz path (lean numpy, no allocations to speak of).
-
-        Orientation error uses the small-angle form e = ½ Σ_i R[:, i] × R_des[:, i], which is exact in
-        direction and converges because the commanded rotation moves at most max_ang_speed·dt per step.
-        """
-        m, kin, site = self.model, self.kin, self.site
-        kin.qpos[self.arm_qadr] = q
-        mujoco.mj_kinematics(m, kin)
-        mujoco.mj_comPos(m, kin)
-        jac = self._jac
-        mujoco.mj_jacSite(m, kin, jac[:3], jac[3:], site)
-        R = kin.site_xmat[site].reshape(3, 3)
-        e = self._e
-        e[:3] = pos - kin.site_xpos[site]
-        # ½ Σ_i R[:, i] × R_des[:, i], written out (np.cross costs ~25 µs on tiny arrays)
-        a, b = R, R_des
-        w_half = 0.5 * self.cfg.ik_rot_weight
-        e[3] = w_half * (a[1, 0] * b[2, 0] - a[2, 0] * b[1, 0] + a[1, 1] * b[2, 1] - a[2, 1] * b[1, 1]
-                         + a[1, 2] * b[2, 2] - a[2, 2] * b[1, 2])
-        e[4] = w_half * (a[2, 0] * b[0, 0] - a[0, 0] * b[2, 0] + a[2, 1] * b[0, 1] - a[0, 1] * b[2, 1]
-                         + a[2, 2] * b[0, 2] - a[0, 2] * b[2, 2])
-        e[5] = w_half * (a[0, 0] * b[1, 0] - a[1, 0] * b[0, 0] + a[0, 1] * b[1, 1] - a[1, 1] * b[0, 1]
-                         + a[0, 2] * b[1, 2] - a[1, 2] * b[0, 2])
-        # Payload feed-forward (as a UR controller's payload setting): hold the weight of the sensed
-        # subtree through the arm joints, so the hand does not make the wrist sag. Does not touch the
-        # F/T reading: these are joint torques upstream of the sensor.
-        J = self._J
-        J[:] = jac[:, self._dadr]
-        W = self._weight
-        lx, ly, lz = self.data.subtree_com[self.ft_body] - self.data.site_xpos[site]
-        tq = self._tq
-        tq[0], tq[1], tq[2] = ly * W[2] - lz * W[1], lz * W[0] - lx * W[2], lx * W[1] - ly * W[0]
-        self.data.qfrc_applied[self._dadr] = -(J[:3].T @ W + J[3:].T @ tq)
-        J[3:] *= self.cfg.ik_rot_weight
-        A = self._A
-        np.matmul(J, J.T, out=A)
-        A.flat[::7] += self.cfg.ik_damping ** 2
-        # 6x6 SPD solve with MuJoCo's Cholesky (np.linalg.solve's wrapper costs ~20 µs here)
-        mujoco.mju_cholFactor(A, 0.0)
-        y = self._y
-        mujoco.mju_cholSolve(y, A, e)
-        q = q + J.T @ y
-        return np.clip(q, self.arm_range[:, 0], self.arm_range[:, 1], out=q)
+            q = self._ik_fast(np.asarray(q, float), pos, R_des)
+        self.data.qfrc_applied[self._dadr] = saved
+        p, R = self.fk(q)
+        e = np.zeros(3)
+        kernels.rot_err(R_des, R, e)
+        return q, float(np.linalg.norm(pos - p)), float(np.linalg.norm(e))
 
     def control_step(self, dt: float | None = None) -> None:
         """One 500 Hz control update: speed-limit the command, IK, write actuator targets."""
         dt = self.model.opt.timestep if dt is None else dt
-        self._limit_command(dt)
-        R_des = self._cmd_mat
-        mujoco.mju_quat2Mat(R_des.reshape(9), self.cmd_quat)
+        # move the command toward the target within the Cartesian speed limits (compiled)
+        mujoco.mju_quat2Mat(self._target_R9, self.target_quat)
+        kernels.limit_pose(self.cmd_pos, self.cmd_R, self.target_pos, self._target_R9.reshape(3, 3),
+                           self.cfg.max_speed * dt, self.cfg.max_ang_speed * dt)
         for _ in range(self.cfg.ik_iters_per_step):
-            self.q_cmd = self._ik_fast(self.q_cmd, self.cmd_pos, R_des)
+            self.q_cmd = self._ik_fast(self.q_cmd, self.cmd_pos, self.cmd_R)
         self.data.ctrl[self.arm_act] = self.q_cmd
         self.data.ctrl[self.finger_act] = self.finger_target
 

@@ -1,0 +1,294 @@
+"""Compiled (numba) kernels of the 500 Hz arm loop: forward kinematics + Jacobian of the UR5e chain to the
+F/T site, one damped-least-squares IK step, and the payload feed-forward.
+
+Why: the control loop runs once per physics step. Written in numpy it costs ~3x a bare ``mj_step`` (the
+per-call overhead of tiny numpy ops dominates); compiled it costs a few microseconds. The chain is read
+from the compiled MjModel (body offsets, hinge axes), so it is the same kinematics MuJoCo uses;
+``tests/test_kernels.py`` checks position, rotation and Jacobian against ``mj_kinematics``/``mj_jacSite``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numba import njit
+
+
+@dataclass(frozen=True)
+class ArmChain:
+    """The serial chain from the world to a site: per body its fixed offset and at most one hinge."""
+
+    body_pos: np.ndarray    # (n, 3) m, body origin in the parent frame
+    body_R: np.ndarray      # (n, 3, 3) body orientation in the parent frame
+    joint: np.ndarray       # (n,) int, index into q of the body's hinge, -1 for a fixed body
+    axis: np.ndarray        # (n, 3) hinge axis in the body frame
+    site_pos: np.ndarray    # (3,) site position in the last body's frame
+    site_R: np.ndarray      # (3, 3)
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel, site: int, joints: np.ndarray) -> "ArmChain":
+        """``joints``: the model joint ids whose values make up q, in q order."""
+        chain = []
+        b = int(model.site_bodyid[site])
+        while b != 0:
+            chain.append(b)
+            b = int(model.body_parentid[b])
+        chain.reverse()
+        qidx = {int(j): i for i, j in enumerate(joints)}
+        n = len(chain)
+        pos, R, jidx, axis = np.zeros((n, 3)), np.zeros((n, 3, 3)), -np.ones(n, np.int64), np.zeros((n, 3))
+        for i, b in enumerate(chain):
+            pos[i] = model.body_pos[b]
+            m9 = np.zeros(9)
+            mujoco.mju_quat2Mat(m9, model.body_quat[b])
+            R[i] = m9.reshape(3, 3)
+            nj = int(model.body_jntnum[b])
+            if nj > 1:
+                raise ValueError(f"body {b} has {nj} joints; the arm chain supports one hinge per body")
+            if nj == 1:
+                j = int(model.body_jntadr[b])
+                if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE or np.any(model.jnt_pos[j] != 0):
+                    raise ValueError(f"joint {j} must be a hinge through its body origin")
+                if j not in qidx:
+                    raise ValueError(f"joint {j} on the chain is not among the controlled joints")
+                jidx[i] = qidx[j]
+                axis[i] = model.jnt_axis[j]
+        m9 = np.zeros(9)
+        mujoco.mju_quat2Mat(m9, model.site_quat[site])
+        return cls(pos, R, jidx, axis, model.site_pos[site].copy(), m9.reshape(3, 3))
+
+
+@njit(cache=True)
+def _axis_rot(axis, angle, out):
+    x, y, z = axis[0], axis[1], axis[2]
+    c, s = np.cos(angle), np.sin(angle)
+    t = 1.0 - c
+    out[0, 0] = t * x * x + c
+    out[0, 1] = t * x * y - s * z
+    out[0, 2] = t * x * z + s * y
+    out[1, 0] = t * x * y + s * z
+    out[1, 1] = t * y * y + c
+    out[1, 2] = t * y * z - s * x
+    out[2, 0] = t * x * z - s * y
+    out[2, 1] = t * y * z + s * x
+    out[2, 2] = t * z * z + c
+
+
+@njit(cache=True)
+def _mat3(A, B, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True)
+def fk_jac(q, body_pos, body_R, joint, axis, site_pos, site_R, out_pos, out_R, out_J):
+    """Site position (3,), rotation (3, 3) and geometric Jacobian (6, nq) [linear; angular], world frame.
+
+    Written with explicit 3x3 loops: numba's ``@`` on tiny arrays goes through BLAS and costs ~1 µs a call.
+    """
+    Rw = np.eye(3)
+    tmp = np.zeros((3, 3))
+    Rj = np.zeros((3, 3))
+    pw = np.zeros(3)
+    n = body_pos.shape[0]
+    nq = q.shape[0]
+    zs = np.zeros((nq, 3))
+    ps = np.zeros((nq, 3))
+    for i in range(n):
+        for r in range(3):
+            pw[r] += Rw[r, 0] * body_pos[i, 0] + Rw[r, 1] * body_pos[i, 1] + Rw[r, 2] * body_pos[i, 2]
+        _mat3(Rw, body_R[i], tmp)
+        Rw[:, :] = tmp
+        j = joint[i]
+        if j >= 0:
+            for r in range(3):
+                zs[j, r] = Rw[r, 0] * axis[i, 0] + Rw[r, 1] * axis[i, 1] + Rw[r, 2] * axis[i, 2]
+                ps[j, r] = pw[r]
+            _axis_rot(axis[i], q[j], Rj)
+            _mat3(Rw, Rj, tmp)
+            Rw[:, :] = tmp
+    for r in range(3):
+        out_pos[r] = pw[r] + Rw[r, 0] * site_pos[0] + Rw[r, 1] * site_pos[1] + Rw[r, 2] * site_pos[2]
+    _mat3(Rw, site_R, out_R)
+    for j in range(nq):
+        z0, z1, z2 = zs[j, 0], zs[j, 1], zs[j, 2]
+        d0, d1, d2 = out_pos[0] - ps[j, 0], out_pos[1] - ps[j, 1], out_pos[2] - ps[j, 2]
+        out_J[0, j] = z1 * d2 - z2 * d1
+        out_J[1, j] = z2 * d0 - z0 * d2
+        out_J[2, j] = z0 * d1 - z1 * d0
+        out_J[3, j] = z0
+        out_J[4, j] = z1
+        out_J[5, j] = z2
+
+
+@njit(cache=True)
+def _chol_solve6(A, b, out):
+    """Solve A x = b for a symmetric positive definite 6x6 A (Cholesky, in place on A)."""
+    n = 6
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= A[j, k] * A[j, k]
+        A[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / A[j, j]
+    for i in range(n):  # L y = b
+        s = b[i]
+        for k in range(i):
+            s -= A[i, k] * out[k]
+        out[i] = s / A[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= A[k, i] * out[k]
+        out[i] = s / A[i, i]
+
+
+@njit(cache=True)
+def rot_err(R_des, R, out):
+    """Rotation vector (rad, world frame) of R_des Rᵀ: the rotation that takes R onto R_des."""
+    M = R_des @ R.T
+    c = min(max(0.5 * (M[0, 0] + M[1, 1] + M[2, 2] - 1.0), -1.0), 1.0)
+    th = np.arccos(c)
+    vx = 0.5 * (M[2, 1] - M[1, 2])
+    vy = 0.5 * (M[0, 2] - M[2, 0])
+    vz = 0.5 * (M[1, 0] - M[0, 1])
+    if th < 1e-6:
+        out[0], out[1], out[2] = vx, vy, vz
+    elif th < np.pi - 1e-4:
+        f = th / np.sin(th)
+        out[0], out[1], out[2] = f * vx, f * vy, f * vz
+    else:  # near pi: the axis from the symmetric part, its sign from the skew part
+        k = 0
+        if M[1, 1] > M[k, k]:
+            k = 1
+        if M[2, 2] > M[k, k]:
+            k = 2
+        a = np.zeros(3)
+        a[k] = np.sqrt(max(0.0, 0.5 * (M[k, k] + 1.0)))
+        for j in range(3):
+            if j != k:
+                a[j] = (M[k, j] + M[j, k]) / (4.0 * a[k])
+        v = np.array([vx, vy, vz])
+        if a[0] * v[0] + a[1] * v[1] + a[2] * v[2] < 0:
+            a = -a
+        out[0], out[1], out[2] = th * a[0], th * a[1], th * a[2]
+
+
+@njit(cache=True)
+def ik_step(q, target_pos, target_R, body_pos, body_R, joint, axis, site_pos, site_R,
+            rot_weight, damping, q_lo, q_hi, weight, lever, tau_ff):
+    """One DLS step from q toward (target_pos, target_R); returns the new q (clamped to the joint range).
+
+    Orientation error: the rotation vector of R_des Rᵀ (world frame, exact at any angle). Also writes the payload feed-forward torques
+    ``tau_ff = −Jᵀ [weight; lever × weight]`` that hold the sensed subtree's weight (N, m, world frame).
+    """
+    nq = q.shape[0]
+    pos = np.zeros(3)
+    R = np.zeros((3, 3))
+    J = np.zeros((6, nq))
+    fk_jac(q, body_pos, body_R, joint, axis, site_pos, site_R, pos, R, J)
+    e = np.zeros(6)
+    for k in range(3):
+        e[k] = target_pos[k] - pos[k]
+    rot_err(target_R, R, e[3:])
+    for k in range(3, 6):
+        e[k] *= rot_weight
+    tq0 = lever[1] * weight[2] - lever[2] * weight[1]
+    tq1 = lever[2] * weight[0] - lever[0] * weight[2]
+    tq2 = lever[0] * weight[1] - lever[1] * weight[0]
+    for j in range(nq):
+        tau_ff[j] = -(J[0, j] * weight[0] + J[1, j] * weight[1] + J[2, j] * weight[2]
+                      + J[3, j] * tq0 + J[4, j] * tq1 + J[5, j] * tq2)
+    for k in range(3, 6):
+        for j in range(nq):
+            J[k, j] *= rot_weight
+    A = np.zeros((6, 6))
+    for a in range(6):
+        for b in range(a + 1):
+            s = 0.0
+            for j in range(nq):
+                s += J[a, j] * J[b, j]
+            A[a, b] = s
+            A[b, a] = s
+        A[a, a] += damping * damping
+    y = np.zeros(6)
+    _chol_solve6(A, e, y)
+    out = np.empty(nq)
+    for j in range(nq):
+        dq = 0.0
+        for k in range(6):
+            dq += J[k, j] * y[k]
+        out[j] = min(max(q[j] + dq, q_lo[j]), q_hi[j])
+    return out
+
+
+@njit(cache=True)
+def wrench_update(sensordata, f0, t0, site_R9, site_pos, com, weight, alpha, filt, raw):
+    """F/T reading in the keys.py convention (BY the environment ON the hand, world frame, weight removed),
+    written to ``raw`` (6,), and the first-order low-pass ``filt += alpha (raw - filt)`` (alpha = 1: none).
+
+    Statics of the sensed subtree: the sensor reports the wrench its parent applies to hold it,
+    f_sensor = −F_env − weight, in the site frame; torque about the site, lever = com − site."""
+    for i in range(3):
+        fw = 0.0
+        tw = 0.0
+        for j in range(3):
+            fw += site_R9[3 * i + j] * sensordata[f0 + j]
+            tw += site_R9[3 * i + j] * sensordata[t0 + j]
+        raw[i] = -fw - weight[i]
+        raw[3 + i] = -tw
+    lx = com[0] - site_pos[0]
+    ly = com[1] - site_pos[1]
+    lz = com[2] - site_pos[2]
+    raw[3] -= ly * weight[2] - lz * weight[1]
+    raw[4] -= lz * weight[0] - lx * weight[2]
+    raw[5] -= lx * weight[1] - ly * weight[0]
+    for i in range(6):
+        filt[i] += alpha * (raw[i] - filt[i])
+
+
+@njit(cache=True)
+def clamp_box(x, lo, hi):
+    """Clamp (3,) in place to [lo, hi]; True if anything was clamped."""
+    hit = False
+    for i in range(3):
+        if x[i] < lo[i]:
+            x[i] = lo[i]
+            hit = True
+        elif x[i] > hi[i]:
+            x[i] = hi[i]
+            hit = True
+    return hit
+
+
+@njit(cache=True)
+def limit_pose(cmd_pos, cmd_R, target_pos, target_R, max_step, max_ang_step):
+    """Move the commanded pose (in place) toward the target by at most ``max_step`` m and ``max_ang_step``
+    rad: the Cartesian speed limits of the robot layer, applied once per control step."""
+    d0, d1, d2 = target_pos[0] - cmd_pos[0], target_pos[1] - cmd_pos[1], target_pos[2] - cmd_pos[2]
+    n = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    if n <= max_step:
+        cmd_pos[0], cmd_pos[1], cmd_pos[2] = target_pos[0], target_pos[1], target_pos[2]
+    else:
+        f = max_step / n
+        cmd_pos[0] += d0 * f
+        cmd_pos[1] += d1 * f
+        cmd_pos[2] += d2 * f
+    e = np.zeros(3)
+    rot_err(target_R, cmd_R, e)
+    ang = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    if ang <= max_ang_step:
+        cmd_R[:, :] = target_R
+    else:
+        Rs = np.zeros((3, 3))
+        _axis_rot(e / ang, max_ang_step, Rs)
+        tmp = np.zeros((3, 3))
+        _mat3(Rs, cmd_R, tmp)
+        cmd_R[:, :] = tmp
