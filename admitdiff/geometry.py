@@ -51,6 +51,26 @@ def _cross(a: Tensor, b: Tensor) -> Tensor:
     return torch.linalg.cross(a.expand(shape), b.expand(shape), dim=-1)
 
 
+def _ones_col(n: int, like: Tensor) -> Tensor:
+    """(n, 1) ones (cached per dtype/device): ``x @ ones`` sums the last dim of size n. For tiny last dims
+    this matmul is several times cheaper on CPU than ``x.sum(-1)``, and differentiable."""
+    key = (n, like.dtype, like.device)
+    t = _ONES_CACHE.get(key)
+    if t is None:
+        t = _ONES_CACHE[key] = torch.ones(n, 1, dtype=like.dtype, device=like.device)
+    return t
+
+
+_ONES_CACHE: dict[tuple[int, torch.dtype, torch.device], Tensor] = {}
+_CANON_CACHE: dict[tuple[torch.dtype, torch.device], Tensor] = {}
+
+
+def _dot(a: Tensor, b: Tensor) -> Tensor:
+    """Inner product over the last dim, keepdim: (..., n), (..., n) -> (..., 1)."""
+    prod = a * b
+    return prod @ _ones_col(prod.shape[-1], prod)
+
+
 def _safe_sqrt(sq: Tensor, small: Tensor) -> Tensor:
     """sqrt that is finite (and has finite gradient) where ``small``; the caller discards those entries."""
     return torch.sqrt(torch.where(small, torch.ones_like(sq), sq))
@@ -69,23 +89,29 @@ def rotation6d_to_matrix(r6: Tensor) -> Tensor:
     _check(r6, (6,), "r6")
     a1, a2 = r6[..., 0:3], r6[..., 3:6]
     eps = torch.finfo(r6.dtype).eps
-    n1_sq = (a1 * a1).sum(-1, keepdim=True)
-    bad1 = n1_sq <= eps * eps
+    tiny = torch.finfo(r6.dtype).tiny
+    n1_sq = _dot(a1, a1)
+    b1 = a1 / torch.sqrt(n1_sq.clamp_min(tiny))
+    u2 = a2 - _dot(b1, a2) * b1
+    n2_sq = _dot(u2, u2)
+    b2 = u2 / torch.sqrt(n2_sq.clamp_min(tiny))
+    degenerate = (n1_sq <= eps * eps) | (n2_sq <= (16 * eps) ** 2 * _dot(a2, a2).clamp_min(1.0))
+    if bool(degenerate.any()):  # rare: only then pay for the fallback (one host sync)
+        b1, b2 = _gram_schmidt_fallback(a1, b1, b2, n1_sq, degenerate, eps)
+    b3 = _cross(b1, b2)
+    return torch.stack((b1, b2, b3), dim=-1)  # columns
+
+
+def _gram_schmidt_fallback(a1: Tensor, b1: Tensor, b2: Tensor, n1_sq: Tensor, degenerate: Tensor,
+                           eps: float) -> tuple[Tensor, Tensor]:
+    """Degenerate rotation6d rows: b1 := x axis if a1 ~ 0; b2 := b1 x (the basis axis least aligned with b1)."""
     ex = torch.zeros_like(a1)
     ex[..., 0] = 1.0
-    b1 = torch.where(bad1, ex, a1 / _safe_sqrt(n1_sq, bad1))
-    u2 = a2 - (b1 * a2).sum(-1, keepdim=True) * b1
-    n2_sq = (u2 * u2).sum(-1, keepdim=True)
-    a2_sq = (a2 * a2).sum(-1, keepdim=True)
-    bad2 = n2_sq <= (eps * 16) ** 2 * torch.clamp(a2_sq, min=1.0)
-    # Fallback second column: b1 x (the basis axis least aligned with b1), normalised.
+    b1 = torch.where(n1_sq <= eps * eps, ex, b1)
     least = torch.argmin(b1.abs(), dim=-1, keepdim=True)
-    e_least = torch.zeros_like(b1).scatter_(-1, least, 1.0)
-    fb = torch.linalg.cross(b1, e_least, dim=-1)
-    fb = fb / torch.linalg.vector_norm(fb, dim=-1, keepdim=True)
-    b2 = torch.where(bad2, fb, u2 / _safe_sqrt(n2_sq, bad2))
-    b3 = torch.linalg.cross(b1, b2, dim=-1)
-    return torch.stack((b1, b2, b3), dim=-1)  # columns
+    fb = _cross(b1, torch.zeros_like(b1).scatter_(-1, least, 1.0))
+    fb = fb / torch.sqrt(_dot(fb, fb))
+    return b1, torch.where(degenerate, fb, b2)
 
 
 def matrix_to_rotation6d(R: Tensor) -> Tensor:
@@ -111,15 +137,20 @@ def quat_xyzw_to_wxyz(q: Tensor) -> Tensor:
 def quat_normalize(q: Tensor) -> Tensor:
     """Unit quaternion (..., 4). A zero quaternion has no rotation: the result is NaN-free but meaningless."""
     _check(q, (4,), "q")
-    return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True).clamp_min(torch.finfo(q.dtype).tiny)
+    return q / torch.sqrt(_dot(q, q)).clamp_min(torch.finfo(q.dtype).tiny)
 
 
 def quat_canonicalize(q: Tensor) -> Tensor:
     """Flip the sign so that ``w > 0``, or for ``w == 0`` the first non-zero of ``(x, y, z)`` is positive."""
     _check(q, (4,), "q")
-    w, x, y, z = q.unbind(-1)
-    neg = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
-    return torch.where(neg.unsqueeze(-1), -q, q)
+    key = (q.dtype, q.device)
+    w = _CANON_CACHE.get(key)
+    if w is None:
+        w = _CANON_CACHE[key] = torch.tensor([[8.0], [4.0], [2.0], [1.0]], dtype=q.dtype, device=q.device)
+    # sign(q) @ (8, 4, 2, 1) has the sign of the first non-zero component (8 > 4 + 2 + 1); map {-, 0, +}
+    # to {-1, +1, +1} arithmetically (a broadcast torch.where is several times slower on CPU)
+    flip = torch.sign(torch.sign(torch.sign(q) @ w) + 0.5)  # (..., 1)
+    return q * flip
 
 
 def quat_conjugate(q: Tensor) -> Tensor:
@@ -132,14 +163,11 @@ def quat_mul(q_a: Tensor, q_b: Tensor) -> Tensor:
     """Hamilton product ``q_a * q_b`` (rotation ``R_a R_b``), broadcasting over leading dims."""
     _check(q_a, (4,), "q_a")
     _check(q_b, (4,), "q_b")
-    aw, ax, ay, az = q_a.unbind(-1)
-    bw, bx, by, bz = q_b.unbind(-1)
-    return torch.stack((
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ), dim=-1)
+    aw, av = q_a[..., 0:1], q_a[..., 1:4]
+    bw, bv = q_b[..., 0:1], q_b[..., 1:4]
+    w = aw * bw - _dot(av, bv)
+    v = aw * bv + bw * av + _cross(av, bv)
+    return torch.cat((w.expand(v.shape[:-1] + (1,)), v), dim=-1)
 
 
 def quat_apply(q: Tensor, v: Tensor) -> Tensor:
@@ -164,7 +192,7 @@ def quat_to_matrix(q: Tensor) -> Tensor:
     """(..., 4) (w, x, y, z) -> (..., 3, 3). Non-unit quaternions are normalised implicitly."""
     _check(q, (4,), "q")
     w, x, y, z = q.unbind(-1)
-    two_s = 2.0 / (q * q).sum(-1)
+    two_s = 2.0 / _dot(q, q).squeeze(-1)
     R = torch.stack((
         1 - two_s * (y * y + z * z), two_s * (x * y - z * w), two_s * (x * z + y * w),
         two_s * (x * y + z * w), 1 - two_s * (x * x + z * z), two_s * (y * z - x * w),
@@ -173,31 +201,47 @@ def quat_to_matrix(q: Tensor) -> Tensor:
     return R.reshape(q.shape[:-1] + (3, 3))
 
 
+def _shepperd_basis(like: Tensor) -> tuple[Tensor, Tensor]:
+    """Linear map (9, 16) + offset (16,) from the row-major entries of R to K = 4 q q^T (w, x, y, z order)."""
+    key = (like.dtype, like.device)
+    hit = _SHEPPERD_CACHE.get(key)
+    if hit is not None:
+        return hit
+    A = torch.zeros(9, 4, 4, dtype=torch.float64)
+    c = torch.zeros(4, 4, dtype=torch.float64)
+    m = {"00": 0, "01": 1, "02": 2, "10": 3, "11": 4, "12": 5, "20": 6, "21": 7, "22": 8}
+    diag_signs = ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))  # 4 q_i^2 = 1 +- m00 +- m11 +- m22
+    for i, sg in enumerate(diag_signs):
+        c[i, i] = 1.0
+        for s_, k in zip(sg, ("00", "11", "22")):
+            A[m[k], i, i] = s_
+    off = {(0, 1): (("21", 1), ("12", -1)), (0, 2): (("02", 1), ("20", -1)), (0, 3): (("10", 1), ("01", -1)),
+           (1, 2): (("01", 1), ("10", 1)), (1, 3): (("02", 1), ("20", 1)), (2, 3): (("12", 1), ("21", 1))}
+    for (i, j), terms in off.items():
+        for k, s_ in terms:
+            A[m[k], i, j] = A[m[k], j, i] = s_
+    hit = (A.reshape(9, 16).to(**{"dtype": like.dtype, "device": like.device}),
+           c.reshape(16).to(dtype=like.dtype, device=like.device))
+    _SHEPPERD_CACHE[key] = hit
+    return hit
+
+
+_SHEPPERD_CACHE: dict[tuple[torch.dtype, torch.device], tuple[Tensor, Tensor]] = {}
+
+
 def matrix_to_quat(R: Tensor) -> Tensor:
     """(..., 3, 3) rotation -> canonical unit quaternion (..., 4), (w, x, y, z).
 
-    Branch-free Shepperd method: the four candidate formulas are evaluated and, per element, the one with
-    the largest denominator is kept, so the result is accurate at every angle including pi.
+    Shepperd's method, branch-free: ``K = 4 q q^T`` is linear in the entries of R (one matmul); its row with
+    the largest diagonal entry (>= 1 for a rotation, since trace K = 4) is ``4 q_i q``, normalised to ``+-q``.
+    Accurate at every angle including pi.
     """
     _check(R, (3, 3), "R")
-    m = R.reshape(R.shape[:-2] + (9,))
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m.unbind(-1)
-    diag = torch.stack((
-        1 + m00 + m11 + m22,
-        1 + m00 - m11 - m22,
-        1 - m00 + m11 - m22,
-        1 - m00 - m11 + m22,
-    ), dim=-1)
-    q_abs = _safe_sqrt(diag, diag <= 0) * (diag > 0)  # 2 |q_i|, exactly 0 where the argument is not positive
-    cand = torch.stack((
-        torch.stack((q_abs[..., 0] ** 2, m21 - m12, m02 - m20, m10 - m01), dim=-1),
-        torch.stack((m21 - m12, q_abs[..., 1] ** 2, m10 + m01, m02 + m20), dim=-1),
-        torch.stack((m02 - m20, m10 + m01, q_abs[..., 2] ** 2, m12 + m21), dim=-1),
-        torch.stack((m10 - m01, m20 + m02, m21 + m12, q_abs[..., 3] ** 2), dim=-1),
-    ), dim=-2)  # (..., 4 candidates, 4)
-    cand = cand / (2.0 * q_abs.clamp_min(0.1)).unsqueeze(-1)
-    best = torch.argmax(q_abs, dim=-1)  # (...)
-    q = torch.gather(cand, -2, best[..., None, None].expand(best.shape + (1, 4))).squeeze(-2)
+    A, c = _shepperd_basis(R)
+    K = (R.reshape(R.shape[:-2] + (9,)) @ A + c).view(R.shape[:-2] + (4, 4))
+    # contiguous first: argmax over a strided size-4 view is ~7x slower on CPU
+    best = torch.argmax(K.diagonal(dim1=-2, dim2=-1).contiguous(), dim=-1)  # (...)
+    q = torch.gather(K, -2, best[..., None, None].expand(best.shape + (1, 4))).squeeze(-2)
     return quat_canonicalize(quat_normalize(q))
 
 
@@ -207,9 +251,9 @@ def quat_to_rotvec(q: Tensor) -> Tensor:
     """(..., 4) quaternion -> (..., 3) rotation vector, angle in [0, pi] (shortest representation)."""
     _check(q, (4,), "q")
     q = quat_normalize(q)
-    q = torch.where(q[..., 0:1] < 0, -q, q)  # w >= 0 -> angle <= pi
+    q = q * torch.sign(torch.sign(q[..., 0:1]) + 0.5)  # w >= 0 -> angle <= pi
     w, v = q[..., 0:1], q[..., 1:4]
-    n_sq = (v * v).sum(-1, keepdim=True)
+    n_sq = _dot(v, v)
     small = n_sq < _SMALL_SQ
     n = _safe_sqrt(n_sq, small)
     scale_big = 2.0 * torch.atan2(n, w) / n
@@ -222,7 +266,7 @@ def quat_to_rotvec(q: Tensor) -> Tensor:
 def rotvec_to_quat(r: Tensor) -> Tensor:
     """(..., 3) rotation vector (rad) -> canonical unit quaternion (..., 4)."""
     _check(r, (3,), "r")
-    th_sq = (r * r).sum(-1, keepdim=True)
+    th_sq = _dot(r, r)
     small = th_sq < _SMALL_SQ
     th = _safe_sqrt(th_sq, small)
     w = torch.cos(0.5 * th)

@@ -51,7 +51,7 @@ def test_steady_state_3dof_per_axis_gains_with_controller():
     m, b, k = (3.0, 6.0, 10.0), (270.0, 550.0, 900.0), (1540.0, 3000.0, 5000.0)
     c = AdmittanceController(_cfg(m, b, k), batch_size=2)
     p_d = torch.tensor([[0.4, 0.0, 0.3], [0.5, 0.1, 0.2]], dtype=F64)
-    c.reset(p_d)
+    c.reset(None, p_d)
     force = torch.tensor([[5.0, -8.0, 20.0], [-3.0, 0.0, 7.0]], dtype=F64)
     force_d = torch.tensor([[0.0, 2.0, 10.0], [1.0, 1.0, 1.0]], dtype=F64)
     for _ in range(2500):
@@ -180,7 +180,7 @@ def test_force_limit_stops_motion_into_contact():
     cfg = AdmittanceConfig(m, b, k, force_limit_n=30.0, max_deviation_m=None, max_speed_m_s=None)
     c = AdmittanceController(cfg, batch_size=2)
     p_d = torch.tensor([[0.5, 0.0, 0.2], [0.5, 0.0, 0.2]], dtype=F64)
-    c.reset(p_d)
+    c.reset(None, p_d)
     # env 0: measured 40 N up (> limit) but asks for 80 N: the law would push DOWN, into the contact
     # env 1: same request with 20 N measured (< limit): it is allowed to push down
     force = torch.tensor([[0.0, 0.0, 40.0], [0.0, 0.0, 20.0]], dtype=F64)
@@ -222,7 +222,7 @@ def test_speed_and_deviation_clamps():
     m, b, k = PAPER_GAINS["insertion"]
     cfg = AdmittanceConfig(m, b, k, max_deviation_m=0.01, max_speed_m_s=0.2, force_limit_n=None)
     c = AdmittanceController(cfg, batch_size=1)
-    c.reset(torch.zeros(1, 3, dtype=F64))
+    c.reset(None, torch.zeros(1, 3, dtype=F64))
     # p_d jumps by 10 cm: the command follows at most at 0.2 m/s
     p_d = torch.tensor([[0.1, 0.0, 0.0]], dtype=F64)
     prev = c.p.clone()
@@ -235,7 +235,7 @@ def test_speed_and_deviation_clamps():
     assert {"speed_clamped", "deviation_clamped"} <= seen
     assert float(p_cmd[0, 0]) == pytest.approx(0.1, abs=1e-6)
     # a large constant force without contact: the compliant offset saturates at max_deviation (norm)
-    c.reset(torch.zeros(1, 3, dtype=F64))
+    c.reset(None, torch.zeros(1, 3, dtype=F64))
     f = torch.tensor([[300.0, 300.0, 0.0]], dtype=F64)  # (F / K) = 0.27 m >> 1 cm
     for _ in range(500):
         p_cmd, info = c.step(f, _zeros(1), None, None, _zeros(1))
@@ -314,10 +314,10 @@ def test_controller_matches_rollout_and_skip_path_is_exact():
     p_r, v_r, _, info_r = rollout(cfg, p_d[:, 0], p_d, force_d, force)
     assert all(bool(x.any()) for x in info_r.values())  # every limit acts somewhere in this run
     c = AdmittanceController(cfg, B)
-    c.reset(p_d[:, 0])
+    c.reset(None, p_d[:, 0])
     c_noskip = AdmittanceController(cfg, B)
     c_noskip._skip = False
-    c_noskip.reset(p_d[:, 0])
+    c_noskip.reset(None, p_d[:, 0])
     for i in range(T):
         p_cmd, info = c.step(force[:, i], p_d[:, i], None, None, force_d[:, i])
         p2, info2 = c_noskip.step(force[:, i], p_d[:, i], None, None, force_d[:, i])
@@ -331,13 +331,13 @@ def test_per_env_gains_and_masked_reset():
     c = AdmittanceController(cfg, batch_size=3)
     k = torch.tensor([[2000.0] * 3, [3000.0] * 3, [5000.0] * 3], dtype=F64)
     c.set_gains(stiffness=k)
-    c.reset(torch.zeros(3, 3, dtype=F64))
+    c.reset(None, torch.zeros(3, 3, dtype=F64))
     f = torch.tensor([[10.0, 0, 0]] * 3, dtype=F64)
     for _ in range(4000):
         p, _ = c.step(f, _zeros(3), None, None, _zeros(3))
     torch.testing.assert_close(p[:, 0], 10.0 / k[:, 0], atol=1e-9, rtol=0)
     before = c.p.clone()
-    c.reset(torch.full((3, 3), 0.7, dtype=F64), mask=torch.tensor([False, True, False]))
+    c.reset(torch.tensor([False, True, False]), torch.full((3, 3), 0.7, dtype=F64))
     torch.testing.assert_close(c.p[[0, 2]], before[[0, 2]])
     torch.testing.assert_close(c.p[1], torch.full((3,), 0.7, dtype=F64))
     assert torch.all(c.v[1] == 0)
@@ -345,7 +345,7 @@ def test_per_env_gains_and_masked_reset():
 
 def test_nan_and_shape_errors_leave_state_unchanged():
     c = AdmittanceController(AdmittanceConfig(*PAPER_GAINS["wipe"]), batch_size=2)
-    c.reset(torch.ones(2, 3, dtype=F64))
+    c.reset(None, torch.ones(2, 3, dtype=F64))
     bad = _zeros(2)
     bad[1, 2] = float("nan")
     for kwargs, name in ((dict(force=bad), "force"), (dict(p_d=bad), "p_d"), (dict(force_d=bad), "force_d")):
@@ -389,13 +389,13 @@ def test_config_validation_names_the_field():
 
 def test_rotational_channel_steady_state_and_sign():
     """I w' + B_r w + K_r e_R = tau: a torque about z rotates the command by tau / K_r about +z."""
-    cfg = AdmittanceConfig(*PAPER_GAINS["insertion"], rot_inertia=0.05, rot_damping=4.0, rot_stiffness=20.0,
-                           max_rot_speed_rad_s=None)
+    cfg = AdmittanceConfig(*PAPER_GAINS["insertion"], rot_inertia=0.05, rot_damping=2.0, rot_stiffness=20.0,
+                           max_rot_speed_rad_s=None)  # critically damped, w_n = 20 rad/s
     c = AdmittanceController(cfg, batch_size=2)
     q_d = geo.rotvec_to_quat(torch.tensor([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]], dtype=F64))
-    c.reset(_zeros(2), q0=q_d)
+    c.reset(None, _zeros(2), q0=q_d)
     tau = torch.tensor([[0.0, 0.0, 2.0], [0.5, 0.5, -1.0]], dtype=F64)
-    for _ in range(3000):
+    for _ in range(1000):
         q_cmd, info = c.step_rotation(tau, q_d)
     err = geo.quat_error(q_cmd, q_d)  # rotvec of R R_d^T, world frame
     torch.testing.assert_close(err, tau / 20.0, atol=1e-6, rtol=0)
@@ -403,3 +403,66 @@ def test_rotational_channel_steady_state_and_sign():
     off = AdmittanceController(AdmittanceConfig(*PAPER_GAINS["insertion"]), batch_size=1)
     with pytest.raises(ValueError, match="rotational channel is off"):
         off.step_rotation(tau[:1], q_d[:1])
+
+
+def test_interpolated_velocity_feedforward_removes_lag():
+    """The documented choice of control.interpolate: v_d = segment slope, a_d = 0. A chunk moving at 0.1 m/s
+    along x: with v_d the commanded point sits on p_d mid-segment; with v_d = 0 (eq. 8 literally) it lags by
+    B v / K. The corner between segments is rounded, not reproduced, and stays bounded."""
+    from admitdiff.control.interpolate import Chunk, interpolate, query_times
+    from admitdiff.keys import ACTION_DIM, ACTION_POS, ACTION_ROT6D, SUBSTEPS
+
+    m, b, k = PAPER_GAINS["drawer"]
+    N, speed = 16, 0.1
+    action = torch.zeros(1, N, ACTION_DIM, dtype=F64)
+    action[..., ACTION_ROT6D] = torch.tensor([1.0, 0, 0, 0, 1, 0], dtype=F64)
+    x = torch.arange(N, dtype=F64) * 0.1 * speed
+    x[8:] = x[8] - (x[8:] - x[8])  # turn around at point 8: a corner with dv = -0.2 m/s
+    action[0, :, ACTION_POS.start] = x
+    chunk = Chunk.from_action(action, 0.0, 0.1)
+    des = interpolate(chunk, query_times(0.0, (N - 1) * SUBSTEPS, DT, batch_size=1))
+    cfg = _cfg(m, b, k)
+    T = des.pos.shape[1]
+    p_ff, _, _, _ = rollout(cfg, des.pos[:, 0], des.pos, _zeros(1, T), _zeros(1, T), des.vel, None,
+                            v0=des.vel[:, 0])
+    p_lag, _, _, _ = rollout(cfg, des.pos[:, 0], des.pos, _zeros(1, T), _zeros(1, T))
+    mid = 7 * SUBSTEPS + 25  # middle of segment 7, after 0.7 s of constant velocity
+    # rollout output k is the point at t_(k+1): compare with p_d one substep later
+    err_ff = float((p_ff[0, mid - 1, 0] - des.pos[0, mid, 0]).abs())
+    err_lag = float((des.pos[0, mid, 0] - p_lag[0, mid - 1, 0]))
+    assert err_ff < 1e-5
+    assert err_lag == pytest.approx(b * speed / k, rel=0.05)
+    corner = float((p_ff[0, :-1, 0] - des.pos[0, 1:, 0]).abs().max())
+    assert 1e-4 < corner < 2.5e-3  # rounded by ~dv / (closed-loop rate), millimetres
+    v_cmd = torch.diff(p_ff[0, :, 0]) / DT
+    assert float(torch.diff(v_cmd).abs().max()) < 0.05  # p_d jumps by dv = 0.2 m/s at the knot; p does not
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_controller_on_cuda_matches_cpu():
+    gen = torch.Generator().manual_seed(5)
+    B, T = 8, 100
+    cfg = AdmittanceConfig(*PAPER_GAINS["door"], max_deviation_m=0.004, force_limit_n=40.0)
+    force = torch.randn(B, T, 3, generator=gen, dtype=F64) * 25
+    p_d = torch.randn(B, T, 3, generator=gen, dtype=F64).cumsum(1) * 1e-3
+    out = {}
+    for dev in ("cpu", "cuda"):
+        c = AdmittanceController(cfg, B, device=dev)
+        c.reset(None, p_d[:, 0].to(dev))
+        for i in range(T):
+            zero = torch.zeros(B, 3, dtype=F64, device=dev)
+            p, info = c.step(force[:, i].to(dev), p_d[:, i].to(dev), None, None, zero)
+        out[dev] = p.cpu()
+    torch.testing.assert_close(out["cuda"], out["cpu"], atol=1e-12, rtol=0)
+
+
+def test_rollout_rejects_bad_input():
+    cfg = AdmittanceConfig(*PAPER_GAINS["wipe"])
+    p_d = _zeros(2, 10)
+    bad = _zeros(2, 10)
+    bad[1, 4, 0] = float("inf")
+    with pytest.raises(ValueError, match="rollout input force contains NaN/inf"):
+        rollout(cfg, _zeros(2), p_d, _zeros(2, 10), bad)
+    with pytest.raises(ValueError, match=r"force_d must have shape \(2, 10, 3\)"):
+        rollout(cfg, _zeros(2), p_d, _zeros(2, 9), _zeros(2, 10))

@@ -29,8 +29,15 @@ Safety limits (each ``None`` disables it; each one that acts sets a per-env bool
     force_limited      ``|F| > force_limit_n``: the component of p_dot along ``-F/|F|`` (into the contact,
                        which would increase the force) is removed; motion along ``+F`` (backing off) and
                        tangential motion are kept. Applied last, so it is never overridden.
-All limits act through clamp/multiply arithmetic (no data-dependent Python branches), so the step is
-differentiable, exact when no limit acts, and has constant cost.
+The limit arithmetic is branch-free clamp/multiply: differentiable, and an exact identity (zero correction,
+zero gradient) where a limit does not act. On CPU the controller also reads the batch maxima of |p - p_d|,
+|p_dot| and |F| once per step (one host sync) and skips the arithmetic of every limit that no env reaches,
+which changes neither the result nor the gradient (tests check both paths agree bit for bit).
+
+Speed (tools/bench_controller.py): eager torch with pre-multiplied coefficients (dt/M, dt B/M, dt K/M), 0-dim
+tensor constants and row sums as matmuls is the fastest formulation measured here; torch.jit.script was
+~10 % faster on the bare arithmetic but cannot beat the skip of inactive limits and is deprecated, and
+torch.compile was slower per call (guard overhead on (64, 3) tensors) after a ~50 s compile.
 
 Optional rotational channel (``AdmittanceConfig.rot_*``, off by default), same structure on SO(3):
     I_r (w_dot - w_dot_d) + B_r (w - w_d) + K_r e_R = tau - tau_d,   e_R = rotvec(R R_d^T) (world frame)
@@ -172,7 +179,8 @@ class AdmittanceConfig:
 
 def critical_damping(mass: Tensor | float, stiffness: Tensor | float) -> Tensor:
     """B = 2 sqrt(M K) (N s/m): the damping at which a step response stops overshooting."""
-    return 2.0 * torch.sqrt(torch.as_tensor(mass, dtype=torch.float64) * torch.as_tensor(stiffness, dtype=torch.float64))
+    f64 = torch.float64
+    return 2.0 * torch.sqrt(torch.as_tensor(mass, dtype=f64) * torch.as_tensor(stiffness, dtype=f64))
 
 
 def damping_ratio(mass: Tensor | float, damping: Tensor | float, stiffness: Tensor | float) -> Tensor:
@@ -227,26 +235,27 @@ class NonFiniteError(ValueError):
     """A NaN/inf reached the admittance state (raised before any state is changed)."""
 
 
-def _max_checked(n: Tensor, check_finite: bool) -> float:
-    m = float(n.detach().max())  # max propagates NaN
-    if check_finite and not math.isfinite(m):
-        raise NonFiniteError("admittance step produced a non-finite value (NaN/inf in an input)")
-    return m
+def _batch_max_sq(e_new: Tensor, v_new: Tensor, force: Tensor, ones: Tensor) -> list[float]:
+    """max over envs of |e|^2, |v|^2, |F|^2 with ONE host read (NaN propagates through amax)."""
+    x = torch.stack((e_new, v_new, force), dim=-2)  # (B, 3, 3)
+    return ((x * x) @ ones).detach().amax(dim=0).view(-1).tolist()
 
 
 def admittance_step(
-    p: Tensor, v: Tensor, force: Tensor, force_d: Tensor, p_d: Tensor, v_d: Tensor, a_d: Tensor,
+    p: Tensor, v: Tensor, force: Tensor, force_d: Tensor, p_d: Tensor, v_d: Tensor, a_d: Optional[Tensor],
     coef: StepCoefficients, skip_inactive: bool = False, check_finite: bool = False,
 ) -> tuple[Tensor, Tensor, Optional[Tensor], Optional[Tensor], Optional[Tensor]]:
     """One substep of eq. 7-9 (update order and limits: module docstring). Pure function, differentiable.
 
     p, v (B, 3) state (m, m/s); force, force_d (B, 3) N world (FORCE SIGN); p_d (B, 3) m, v_d m/s,
-    a_d m/s^2. Returns (p_new, v_new, deviation_clamped, speed_clamped, force_limited), each flag (B,) bool,
-    or None when that limit is off or (``skip_inactive``) when no env reached it.
+    a_d m/s^2 or None (= 0, one op cheaper). Returns (p_new, v_new, deviation_clamped, speed_clamped,
+    force_limited), each flag (B,) bool, or None when that limit is off or (``skip_inactive``) no env reached
+    it.
 
-    ``skip_inactive`` (CPU): read the batch maximum of each limited quantity (one host sync per limit, cheap on
-    CPU, costly on GPU) and skip the clamp arithmetic when no env reaches the limit. The result and its
-    gradient are identical either way, since an inactive clamp is an exact identity with zero gradient.
+    ``skip_inactive`` (CPU): read the batch maxima of |p - p_d|, |p_dot| and |F| after the unlimited update
+    (one host sync: cheap on CPU, costly on GPU) and skip the arithmetic of every limit no env reaches
+    (all of it in the usual, unlimited case). The result and its gradient are identical either way, since an inactive
+    clamp is an exact identity with zero gradient.
     ``check_finite`` raises :class:`NonFiniteError` if the new state is not finite; every input reaches the
     new velocity through the arithmetic of eq. 8, so one reduction covers them all.
     """
@@ -254,43 +263,54 @@ def admittance_step(
     v_new = torch.addcmul(v, coef.c_force, force - force_d)
     v_new = torch.addcmul(v_new, coef.c_damp, v_d - v)
     v_new = torch.addcmul(v_new, coef.c_stiff, p_d - p)
-    v_new = torch.addcmul(v_new, coef.dt, a_d)
+    if a_d is not None:
+        v_new = torch.addcmul(v_new, coef.dt, a_d)
+    run = (True, True, True)
+    e_new: Optional[Tensor] = None
+    if skip_inactive or check_finite:
+        p_new = torch.addcmul(p, v_new, coef.dt)
+        e_new = p_new - p_d  # the deviation the unlimited position update would produce
+        mx = _batch_max_sq(e_new, v_new, force, coef.ones)
+        if check_finite and not all(math.isfinite(x) for x in mx):
+            raise NonFiniteError("admittance step produced a non-finite value (NaN/inf in an input)")
+        if skip_inactive:
+            # which limits some env reaches (a deviation correction can raise the speed: then check speed)
+            reached = [lim is not None and m > lim * lim for m, lim in zip(mx, coef.limits_f)]
+            if not any(reached):
+                return p_new, v_new, None, None, None
+            run = (reached[0], reached[0] or reached[1], reached[2])
+    return _apply_limits(p, v_new, force, p_d, coef, e_new, run)
+
+
+def _apply_limits(p: Tensor, v_new: Tensor, force: Tensor, p_d: Tensor, coef: StepCoefficients,
+                  e_new: Optional[Tensor] = None, run: tuple[bool, bool, bool] = (True, True, True),
+                  ) -> tuple[Tensor, Tensor, Optional[Tensor], Optional[Tensor], Optional[Tensor]]:
+    """Step 4 of the module docstring on the unlimited new velocity, then step 5. No host syncs; ``run``
+    skips limits that no env reaches (their flags are then None)."""
     dev_flag: Optional[Tensor] = None
     speed_flag: Optional[Tensor] = None
     force_flag: Optional[Tensor] = None
-    dev_f, speed_f, force_f = coef.limits_f
-    to_check = check_finite
-
     lim = coef.max_deviation
-    if lim is not None:
-        e_new = torch.addcmul(p, v_new, coef.dt) - p_d  # the deviation the position update would produce
+    if lim is not None and run[0]:
+        if e_new is None:
+            e_new = torch.addcmul(p, v_new, coef.dt) - p_d  # the deviation the position update would produce
         n = torch.linalg.vector_norm(e_new, dim=-1)  # (B,)
-        if not skip_inactive or _max_checked(n, to_check) > dev_f:
-            dev_flag = n > lim
-            e_scaled = e_new * _clamp_scale(n.unsqueeze(-1), lim)
-            # land on the sphere |e| = lim: v += (e_scaled - e_new) / dt, exactly 0 inside the sphere
-            v_new = torch.addcmul(v_new, e_scaled - e_new, coef.inv_dt)
-        to_check = to_check and not skip_inactive
-
+        dev_flag = n > lim
+        e_scaled = e_new * _clamp_scale(n.unsqueeze(-1), lim)
+        # land on the sphere |e| = lim: v += (e_scaled - e_new) / dt, exactly 0 inside the sphere
+        v_new = torch.addcmul(v_new, e_scaled - e_new, coef.inv_dt)
     lim = coef.max_speed
-    if lim is not None:
+    if lim is not None and run[1]:
         n = torch.linalg.vector_norm(v_new, dim=-1)
-        if not skip_inactive or _max_checked(n, to_check) > speed_f:
-            speed_flag = n > lim
-            v_new = v_new * _clamp_scale(n.unsqueeze(-1), lim)
-        to_check = to_check and not skip_inactive
-
+        speed_flag = n > lim
+        v_new = v_new * _clamp_scale(n.unsqueeze(-1), lim)
     lim = coef.force_limit
-    if lim is not None:
+    if lim is not None and run[2]:
         fn = torch.linalg.vector_norm(force, dim=-1)  # (B,)
-        if not skip_inactive or float(fn.detach().max()) > force_f:
-            force_flag = fn > lim
-            f_hat = force * (force_flag / fn.clamp_min(1e-30)).unsqueeze(-1)  # unit F where limited, else 0
-            into = ((v_new * f_hat) @ coef.ones).clamp_max(0.0)  # (B, 1) < 0: against F, into the contact
-            v_new = v_new - into * f_hat
-
-    if to_check:
-        _max_checked(v_new.abs(), True)
+        force_flag = fn > lim
+        f_hat = force * (force_flag / fn.clamp_min(1e-30)).unsqueeze(-1)  # unit F where limited, else 0
+        into = ((v_new * f_hat) @ coef.ones).clamp_max(0.0)  # (B, 1) < 0: against F, into the contact
+        v_new = v_new - into * f_hat
     p_new = torch.addcmul(p, v_new, coef.dt)  # eq. 9, second line, with the new velocity (semi-implicit)
     return p_new, v_new, dev_flag, speed_flag, force_flag
 
@@ -318,18 +338,21 @@ def rollout(
         raise ValueError(f"p_d must have shape (B, T, 3), got {tuple(p_d.shape)}")
     B, T, _ = p_d.shape
     kw = {"dtype": p_d.dtype, "device": p_d.device}
-    for name, x in (("force_d", force_d), ("v_d", v_d), ("a_d", a_d)) + ((("force", force),) if not callable(force) else ()):
+    checks = [("force_d", force_d), ("v_d", v_d), ("a_d", a_d)] + ([] if callable(force) else [("force", force)])
+    for name, x in checks:
         if x is not None and tuple(x.shape) != (B, T, 3):
             raise ValueError(f"{name} must have shape {(B, T, 3)} like p_d, got {tuple(x.shape)}")
     if tuple(p0.shape) != (B, 3):
         raise ValueError(f"p0 must have shape {(B, 3)}, got {tuple(p0.shape)}")
+    for name, x in checks + [("p_d", p_d), ("p0", p0), ("v0", v0)]:
+        if x is not None and not math.isfinite(float(x.detach().sum())) and not bool(torch.isfinite(x).all()):
+            raise ValueError(f"rollout input {name} contains NaN/inf")
     g = lambda t, cfg: (torch.tensor(cfg, **kw) if t is None else t.to(**kw))  # noqa: E731
     m, b, k = g(mass, config.mass), g(damping, config.damping), g(stiffness, config.stiffness)
     coef = step_coefficients(m, b, k, config.dt, *((config.max_deviation_m, config.max_speed_m_s,
                                                     config.force_limit_n) if limits else ()))
     zeros = p_d.new_zeros(B, T, 3)
     v_d = zeros if v_d is None else v_d
-    a_d = zeros if a_d is None else a_d
     p, v = p0, (p0.new_zeros(B, 3) if v0 is None else v0)
     ps, vs, fs = [], [], []
     flags: dict[str, list[Tensor]] = {key: [] for key in INFO_KEYS}
@@ -337,8 +360,8 @@ def rollout(
     skip = p_d.device.type == "cpu"
     for i in range(T):
         f = force(p, v, i) if callable(force) else force[:, i]
-        p, v, *fl = admittance_step(p, v, f, force_d[:, i], p_d[:, i], v_d[:, i], a_d[:, i], coef,
-                                    skip_inactive=skip)
+        p, v, *fl = admittance_step(p, v, f, force_d[:, i], p_d[:, i], v_d[:, i],
+                                    None if a_d is None else a_d[:, i], coef, skip_inactive=skip)
         ps.append(p)
         vs.append(v)
         fs.append(f)
@@ -355,8 +378,11 @@ class AdmittanceController:
 
     Float64 by default: at 500 Hz a slow motion moves ``p`` by ~1e-6 m per step, which float32 (resolution
     ~6e-8 m at 1 m) would round noticeably. Gains start from ``config`` ((3,), shared by all envs) and can be
-    set per env with :meth:`set_gains`. The hot path (:meth:`step`) is allocation-light: constants are
-    pre-built 0-dim tensors (a Python float costs ~1.3 us per torch op) and only one finiteness check runs.
+    set per env with :meth:`set_gains`. The hot path (:meth:`step`) is ~15 torch ops when no limit acts:
+    constants are pre-built 0-dim tensors (a Python float costs ~1.3 us per torch op) and one host read
+    serves both the limit skip and the NaN/inf check (``check_inputs``; off only if the caller validates).
+    Returned tensors are fresh each step (never written later); the info flags may be a shared all-False
+    tensor: treat them as read-only.
     """
 
     def __init__(self, config: AdmittanceConfig, batch_size: int, *, dtype: torch.dtype = torch.float64,
@@ -421,11 +447,10 @@ class AdmittanceController:
             got = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
             raise ValueError(f"{name} must be a tensor of shape {shape}, got {got}")
 
-    def reset(self, p0: Tensor, mask: Tensor | None = None, v0: Tensor | None = None,
-              q0: Tensor | None = None) -> None:
-        """Restart the envs in ``mask`` ((B,) bool; None = all) at ``p0`` (B, 3) m with velocity ``v0`` (default 0)
-        and, with the rotational channel, at orientation ``q0`` (B, 4) with zero angular velocity. Rows of
-        p0 / v0 / q0 outside the mask are ignored."""
+    def reset(self, mask: Tensor | None, p0: Tensor, v0: Tensor | None = None, q0: Tensor | None = None) -> None:
+        """Restart the envs in ``mask`` ((B,) bool; None = all) at ``p0`` (B, 3) m (the current EE position)
+        with velocity ``v0`` (default 0) and, with the rotational channel, at orientation ``q0`` (B, 4) with
+        zero angular velocity. Rows of p0 / v0 / q0 outside the mask are ignored."""
         self._check(p0, "p0", self._shape)
         if not bool(torch.isfinite(p0).all()):
             raise ValueError("p0 contains NaN/inf")
@@ -453,16 +478,16 @@ class AdmittanceController:
         Raises ValueError (state unchanged) on a wrong shape or a NaN/inf anywhere in the inputs."""
         shape = self._shape
         v_d = self._zeros if v_d is None else v_d
-        a_d = self._zeros if a_d is None else a_d
         if self.check_inputs:
             for x, name in ((force, "force"), (p_d, "p_d"), (v_d, "v_d"), (a_d, "a_d"), (force_d, "force_d")):
-                if not isinstance(x, Tensor) or x.shape != shape:
+                if (x is not None or name != "a_d") and (not isinstance(x, Tensor) or x.shape != shape):
                     self._check(x, name, shape)
         try:
             p, v, dev, spd, frc = admittance_step(self.p, self.v, force, force_d, p_d, v_d, a_d, self._coef,
                                                   self._skip, self.check_inputs)
         except NonFiniteError:
-            self._raise_nonfinite(force=force, p_d=p_d, v_d=v_d, a_d=a_d, force_d=force_d)
+            self._raise_nonfinite(force=force, p_d=p_d, v_d=v_d, a_d=self._zeros if a_d is None else a_d,
+                                  force_d=force_d)
         self.p, self.v = p, v
         f = self._false
         info = {

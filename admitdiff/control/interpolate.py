@@ -25,11 +25,19 @@ Desired velocity and acceleration (``p_dot_d``, ``p_ddot_d`` of the admittance l
     velocity error that the (critically/over-damped) admittance rounds off, so the commanded point has a
     continuous velocity, which is gentler on IK and the arm. A spline through the points would change
     ``p_d`` itself away from the paper's interp1d and can overshoot between points.
+    Measured (tests/test_admittance.py, drawer gains, 0.1 m/s): mid-segment error 1e-16 m with v_d vs 18 mm
+    lag without; a 0.2 m/s reversal at a knot is rounded by 1.6 mm with at most 0.037 m/s velocity change per
+    2 ms step. Since ``acc`` is zero, pass ``a_d=None`` to ``AdmittanceController.step`` (one op cheaper).
     ``ang_vel`` is the analogous world-frame angular velocity of the Slerp (constant within a segment).
+
+Implementation (cost): per segment, the Slerp is precomputed as ``q(alpha) = cos(alpha theta) q_lo +
+sin(alpha theta) q_perp``; per query, the linear channels are one batched matmul with hat-function weights
+and the rotation one row gather, so a (64, 50) query batch is a few dozen torch ops.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -44,6 +52,16 @@ from admitdiff.keys import (
 __all__ = ["Chunk", "Desired", "interpolate", "query_times"]
 
 _QUAT_DIM = 4
+
+
+def _require_finite(x: Tensor, name: str) -> None:
+    """Raise if ``x`` has a NaN/inf. One full reduction + host read (cheap) first; the exact per-element test
+    only runs when the sum is not finite (a finite-but-overflowing sum is then not an error)."""
+    if math.isfinite(float(x.sum())):
+        return
+    bad = ~torch.isfinite(x)
+    if bool(bad.any()):
+        raise ValueError(f"{name} contains NaN/inf (first at index {torch.nonzero(bad)[0].tolist()})")
 
 
 def _require_tensor(x: object, name: str) -> Tensor:
@@ -85,21 +103,17 @@ class Chunk:
                 raise ValueError(f"Chunk.{name} has dtype/device {x.dtype}/{x.device}, expected "
                                  f"{times.dtype}/{times.device} like Chunk.times")
         for name in ("times", "pos", "quat", "fingers", "force"):
-            x = getattr(self, name)
-            bad = ~torch.isfinite(x)
-            if bool(bad.any()):
-                where = torch.nonzero(bad)[0].tolist()
-                raise ValueError(f"Chunk.{name} contains NaN/inf (first at index {where})")
+            _require_finite(getattr(self, name), f"Chunk.{name}")
         if N > 1:
             dt = times[:, 1:] - times[:, :-1]
-            if bool((dt <= 0).any()):
-                b = int(torch.nonzero(dt <= 0)[0, 0])
+            if not float(dt.min()) > 0:  # also catches NaN
+                b = int(torch.nonzero(~(dt > 0))[0, 0])
                 raise ValueError(f"Chunk.times must be strictly increasing along N, env {b} has "
                                  f"{times[b].tolist()}")
-        qn = torch.linalg.vector_norm(self.quat, dim=-1)
-        if bool((qn < 1e-6).any()):
+        qn = torch.sqrt((self.quat * self.quat) @ self.quat.new_ones(4, 1))  # (B, N, 1)
+        if float(qn.min()) < 1e-6:
             raise ValueError("Chunk.quat contains a (near-)zero quaternion, which is no rotation")
-        object.__setattr__(self, "quat", self.quat / qn.unsqueeze(-1))
+        object.__setattr__(self, "quat", self.quat / qn)
 
     @property
     def batch_size(self) -> int:
@@ -115,8 +129,7 @@ class Chunk:
         r6 = _require_tensor(rot6d, "rot6d")
         if r6.dim() != 3 or r6.shape[-1] != 6:
             raise ValueError(f"Chunk rot6d must have shape (B, N, 6), got {tuple(r6.shape)}")
-        if not bool(torch.isfinite(r6).all()):
-            raise ValueError("Chunk rot6d contains NaN/inf")
+        _require_finite(r6, "Chunk rot6d")
         return cls(times, pos, geo.rotation6d_to_quat(r6), fingers, force)
 
     @classmethod
@@ -130,8 +143,7 @@ class Chunk:
             raise ValueError(f"action must be a tensor of shape (B, N, {ACTION_DIM}), got {shape}")
         if not action.is_floating_point():
             raise ValueError(f"action must be floating point, got dtype {action.dtype}")
-        if not bool(torch.isfinite(action).all()):
-            raise ValueError("action contains NaN/inf")
+        _require_finite(action, "action")
         if not (dt > 0):
             raise ValueError(f"dt must be > 0 s, got {dt}")
         B, N, _ = action.shape
@@ -195,8 +207,7 @@ def interpolate(chunk: Chunk, t_query: Tensor) -> Desired:
         t = t.unsqueeze(0).expand(B, -1)
     if t.dim() != 2 or t.shape[0] != B:
         raise ValueError(f"t_query must have shape (M,) or (B, M) with B = {B}, got {tuple(t_query.shape)}")
-    if not bool(torch.isfinite(t).all()):
-        raise ValueError("t_query contains NaN/inf")
+    _require_finite(t, "t_query")
     M = t.shape[1]
     lin = torch.cat((chunk.pos, chunk.fingers, chunk.force), dim=-1)  # (B, N, 22)
     D = lin.shape[-1]
@@ -208,29 +219,60 @@ def interpolate(chunk: Chunk, t_query: Tensor) -> Desired:
                        fingers=held[..., POS_DIM:POS_DIM + FINGER_DIM], force=held[..., POS_DIM + FINGER_DIM:],
                        vel=zeros3, acc=zeros3.clone(), ang_vel=zeros3.clone())
 
+    # ---- per segment (B, S = N - 1): everything that does not depend on the query time -----------------
+    S = N - 1
     times = chunk.times.contiguous()
-    # segment i covers [times[i], times[i+1]); right=True puts a query exactly on a knot into the next segment
-    idx = (torch.searchsorted(times, t.contiguous(), right=True) - 1).clamp_(0, N - 2)  # (B, M)
-    t_lo = times.gather(1, idx)
-    seg = times.gather(1, idx + 1) - t_lo  # (B, M) > 0
-    alpha_raw = (t - t_lo) / seg
-    alpha = alpha_raw.clamp(0.0, 1.0).unsqueeze(-1)  # (B, M, 1); clamping = holding the end values
-    inside = ((alpha_raw >= 0) & (alpha_raw <= 1)).unsqueeze(-1).to(lin.dtype)
+    seg = times[:, 1:] - times[:, :-1]  # (B, S) s, > 0 (validated)
+    inv_seg = (1.0 / seg).unsqueeze(-1)  # (B, S, 1)
+    slope_pos = (chunk.pos[:, 1:] - chunk.pos[:, :-1]) * inv_seg  # (B, S, 3) m/s
+    q = chunk.quat  # unit (normalised at construction)
+    q_lo, q_hi = q[:, :-1], q[:, 1:]
+    ones4 = q.new_ones(4, 1)
+    # Slerp, shortest arc (as scipy Slerp on SO(3)): flip q_hi into the hemisphere of q_lo, then
+    # q(alpha) = cos(alpha theta) q_lo + sin(alpha theta) q_perp with q_perp the unit quaternion orthogonal to
+    # q_lo in their plane and theta = atan2(|q_hi - c q_lo|, c) in [0, pi/2] half the rotation angle.
+    # Robust at theta -> 0 (q_perp's direction is then noise, but multiplied by sin(alpha theta) ~ 0).
+    c = (q_lo * q_hi) @ ones4  # (B, S, 1)
+    sgn = torch.sign(torch.sign(c) + 0.5)  # +1 for c >= 0
+    q_hi = q_hi * sgn
+    c = c * sgn
+    perp = q_hi - c * q_lo
+    pn = torch.sqrt(((perp * perp) @ ones4).clamp_min(torch.finfo(q.dtype).tiny))
+    theta = torch.atan2(pn, c)  # (B, S, 1)
+    q_side = perp / pn
+    half_rate = theta * inv_seg  # rad/s of the half angle
+    # world-frame angular velocity: 2 theta / seg about the world axis = vec(q_side * conj(q_lo))
+    lw, lv, pw, pv = q_lo[..., :1], q_lo[..., 1:], q_side[..., :1], q_side[..., 1:]
+    axis_w = lw * pv - pw * lv - geo._cross(pv, lv)
+    omega = axis_w * (2.0 * half_rate)  # (B, S, 3)
+    t_lo = times[:, :-1].unsqueeze(-1)
+    table = torch.cat((t_lo, half_rate, q_lo, q_side, omega, slope_pos), dim=-1)  # (B, S, 16)
+    C = table.shape[-1]
 
-    idx_d = idx.unsqueeze(-1)
-    lo = lin.gather(1, idx_d.expand(B, M, D))
-    hi = lin.gather(1, (idx_d + 1).expand(B, M, D))
-    val = lo + alpha * (hi - lo)  # (B, M, 22)
-    slope = (hi[..., :POS_DIM] - lo[..., :POS_DIM]) / seg.unsqueeze(-1) * inside  # (B, M, 3)
+    # ---- per query (B, M) ---------------------------------------------------------------------------------
+    t_first, t_last = times[:, :1], times[:, -1:]
+    t_c = torch.clamp(t, min=t_first, max=t_last).contiguous()  # clamping = holding the end values
+    inside = ((t >= t_first) & (t <= t_last)).to(lin.dtype).unsqueeze(-1)  # (B, M, 1): 0 where clamped
 
-    # Slerp: per-segment relative rotation (B, N-1, 3), shortest arc because quat_to_rotvec returns |angle| <= pi
-    q = chunk.quat
-    delta = geo.quat_to_rotvec(geo.quat_mul(geo.quat_conjugate(q[:, :-1]), q[:, 1:]))  # body frame of q_i
-    q_lo = q.gather(1, idx_d.expand(B, M, _QUAT_DIM))
-    d = delta.gather(1, idx_d.expand(B, M, 3))
-    quat = geo.quat_canonicalize(geo.quat_mul(q_lo, geo.rotvec_to_quat(alpha * d)))
-    # world-frame angular velocity of q_lo * exp(alpha d): R(q_lo) d / seg (d is its own rotation axis)
-    ang_vel = geo.quat_apply(q_lo, d) / seg.unsqueeze(-1) * inside
+    # linear channels as hat-function weights W (B, M, N) and one batched matmul (cheaper than gathering the
+    # 22 channels per query): w_j(t) = clamp(min(rise_j, fall_j), 0, 1), rise_j = 1 + (t - t_j) / (t_j - t_j-1),
+    # fall_j = 1 - (t - t_j) / (t_j+1 - t_j); the open ends use 1/inf = 0, i.e. rise_0 = fall_N-1 = 1.
+    zero = times.new_zeros(B, 1)
+    inv_prev = torch.cat((zero, 1.0 / seg), dim=1).unsqueeze(1)  # (B, 1, N)
+    inv_next = torch.cat((1.0 / seg, zero), dim=1).unsqueeze(1)
+    d = t_c.unsqueeze(-1) - times.unsqueeze(1)  # (B, M, N) s
+    w = torch.minimum(d * inv_prev, -d * inv_next).add_(1.0).clamp_(0.0, 1.0)
+    val = torch.bmm(w, lin)  # (B, M, 22)
+
+    # rotation (and the segment slopes) by segment: segment i covers [times[i], times[i+1]); right=True puts
+    # a query exactly on a knot into the next segment
+    idx = (torch.searchsorted(times, t_c, right=True) - 1).clamp_(0, S - 1)  # (B, M)
+    rows = (idx + torch.arange(B, device=idx.device).unsqueeze(-1) * S).reshape(-1)
+    g = table.reshape(B * S, C).index_select(0, rows).view(B, M, C)
+    h = g[..., 1:2] * (t_c.unsqueeze(-1) - g[..., 0:1])  # half angle travelled since the segment start
+    quat = geo.quat_canonicalize(g[..., 2:6] * torch.cos(h) + g[..., 6:10] * torch.sin(h))
+    ang_vel = g[..., 10:13] * inside
+    vel = g[..., 13:16] * inside
 
     return Desired(pos=val[..., :POS_DIM], quat=quat, fingers=val[..., POS_DIM:POS_DIM + FINGER_DIM],
-                   force=val[..., POS_DIM + FINGER_DIM:], vel=slope, acc=zeros3, ang_vel=ang_vel)
+                   force=val[..., POS_DIM + FINGER_DIM:], vel=vel, acc=zeros3, ang_vel=ang_vel)
