@@ -34,6 +34,7 @@ import numpy as np
 
 from admitdiff import keys
 from admitdiff.sim.assets import AssetError, RobotModels, find_models
+from admitdiff.sim.hand import FINGERTIP_BODIES, FINGERTIP_OFFSETS
 
 # Home pose of the EE frame: flange axis down, fingers along world +x, palm facing down (world −z).
 # Columns of R: frame x = (1, 0, 0), y = (0, −1, 0), z = (0, 0, −1): 180° about x -> (w, x, y, z):
@@ -117,24 +118,14 @@ def _hand_spec(models: RobotModels, cfg: SceneConfig) -> mujoco.MjSpec:
     palm.pos = [0.05, -0.025, 0.012]
     # palm camera: inside the palm face, looking out of the palm (palm −z) toward what the fingers grasp
     palm.add_camera(name="palm_cam", pos=[-0.05, -0.025, -0.036], quat=[1.0, 0.0, 0.0, 0.0], fovy=75.0)
-    # fingertip sites at the centre of each tip pad (compiled mesh centre offset, see _add_tip_sites)
     return hand
 
 
-def _add_tip_sites(spec: mujoco.MjSpec, offsets: dict[str, np.ndarray]) -> None:
-    for tip, pos in offsets.items():
-        spec.body(f"{tip}_ds").add_site(name=f"{tip}_tip_site", pos=list(pos), size=[0.004, 0, 0],
-                                        rgba=[1, 0, 0, 0.5], group=4)
-
-
-def _tip_offsets(models: RobotModels, cfg: SceneConfig) -> dict[str, np.ndarray]:
-    """Fingertip pad centres in the distal body frames: the compiled tip-mesh centres (MuJoCo re-centres meshes)."""
-    m = _hand_spec(models, cfg).compile()
-    out = {}
-    for tip in keys.FINGERTIPS:
-        gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{tip}_tip")
-        out[tip] = m.geom_pos[gid].copy()
-    return out
+def _add_tip_sites(spec: mujoco.MjSpec) -> None:
+    """Fingertip pad sites ``{if,mf,rf,th}_tip_site``, at the same points the retargeter uses (sim.hand)."""
+    for tip, body in FINGERTIP_BODIES.items():
+        spec.body(body).add_site(name=f"{tip}_tip_site", pos=list(FINGERTIP_OFFSETS[body]), size=[0.004, 0, 0],
+                                 rgba=[1, 0, 0, 0.5], group=4)
 
 
 def build_spec(cfg: SceneConfig | None = None, models: RobotModels | None = None) -> mujoco.MjSpec:
@@ -177,7 +168,7 @@ def build_spec(cfg: SceneConfig | None = None, models: RobotModels | None = None
 
     hand = _hand_spec(models, cfg)
     mount.attach_body(hand.body("palm"), "", "")
-    _add_tip_sites(spec, _tip_offsets(models, cfg))
+    _add_tip_sites(spec)
 
     spec.add_sensor(name="ft_force", type=mujoco.mjtSensor.mjSENS_FORCE,
                     objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ft_site")
