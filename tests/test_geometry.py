@@ -202,3 +202,12 @@ def test_bad_shapes_raise():
         g.quat_to_matrix(torch.zeros(2, 4, dtype=torch.int64))
     with pytest.raises(TypeError, match="torch.Tensor"):
         g.quat_to_rotvec(np.zeros((2, 4)))
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu():
+    r6 = torch.randn(3, 100, 6, generator=torch.Generator().manual_seed(15), dtype=torch.float64)
+    for fn in (lambda x: g.rotation6d_to_quat(x), lambda x: g.quat_to_rotvec(g.rotation6d_to_quat(x)),
+               lambda x: g.quat_slerp(g.rotation6d_to_quat(x[0]), g.rotation6d_to_quat(x[1]), 0.3)):
+        torch.testing.assert_close(fn(r6.cuda()).cpu(), fn(r6), atol=1e-12, rtol=0)

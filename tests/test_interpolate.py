@@ -166,3 +166,14 @@ def test_bad_input_raises_valueerror():
         interpolate(good, torch.zeros(3, 5, dtype=F64))
     with pytest.raises(ValueError, match="t_query contains NaN"):
         interpolate(good, torch.tensor([0.0, float("nan")], dtype=F64))
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu():
+    chunk = _random_chunk(4, 8, seed=12)
+    cuda = Chunk(*(getattr(chunk, n).cuda() for n in ("times", "pos", "quat", "fingers", "force")))
+    tq = _queries(chunk, 50, seed=13)
+    a, b = interpolate(chunk, tq), interpolate(cuda, tq.cuda())
+    for name in ("pos", "quat", "fingers", "force", "vel", "ang_vel"):
+        torch.testing.assert_close(getattr(b, name).cpu(), getattr(a, name), atol=1e-12, rtol=0)

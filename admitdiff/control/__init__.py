@@ -2,11 +2,14 @@
 
 from admitdiff.control.admittance import (
     INFO_KEYS, PAPER_GAINS, AdmittanceConfig, AdmittanceController, admittance_step, critical_damping,
-    damping_ratio, rollout,
+    damping_ratio, rollout, step_coefficients,
 )
 from admitdiff.control.interpolate import Chunk, Desired, interpolate, query_times
+from admitdiff.control.tuning import ContactModel, ControlTraces, TuneBounds, identify_contact, tune_gains
 
 __all__ = [
     "INFO_KEYS", "PAPER_GAINS", "AdmittanceConfig", "AdmittanceController", "admittance_step",
-    "critical_damping", "damping_ratio", "rollout", "Chunk", "Desired", "interpolate", "query_times",
+    "critical_damping", "damping_ratio", "rollout", "step_coefficients",
+    "Chunk", "Desired", "interpolate", "query_times",
+    "ContactModel", "ControlTraces", "TuneBounds", "identify_contact", "tune_gains",
 ]

@@ -1,0 +1,3 @@
+"""Task modules; importing this package registers every implemented task with ``base.register``."""
+
+from admitdiff.sim.tasks import door, drawer  # noqa: F401  (registration side effect)

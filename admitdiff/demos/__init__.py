@@ -1,0 +1,22 @@
+"""Scripted compliant demonstrators, one per task, executed through the shared admittance Executor.
+
+``run_episode(task, seed)`` runs one randomized demonstration and returns an :class:`EpisodeRecord` (per-step
+numpy arrays keyed by ``admitdiff.keys`` names plus the demo keys of ``demos.base``, and EpisodeMeta-shaped
+metadata). ``DEMONSTRATORS`` maps task names to demonstrator classes.
+"""
+
+from admitdiff.demos.base import (DEMO_GAINS, DEMO_PHASE, DEMO_POINT, LIMIT_NAMES, PHASES, TRACE_KEYS,
+                                  TRACE_LIMITS, DemoNoise, Demonstrator, EpisodeRecord, make_sim, observe,
+                                  run_episode)
+from admitdiff.demos.door import DoorDemonstrator
+from admitdiff.demos.drawer import DrawerDemonstrator
+
+DEMONSTRATORS: dict[str, type[Demonstrator]] = {
+    cls.task_name: cls for cls in (DoorDemonstrator, DrawerDemonstrator)
+}
+
+__all__ = [
+    "DEMONSTRATORS", "Demonstrator", "DemoNoise", "EpisodeRecord", "run_episode", "make_sim", "observe",
+    "DoorDemonstrator", "DrawerDemonstrator", "PHASES",
+    "DEMO_POINT", "DEMO_GAINS", "DEMO_PHASE", "TRACE_LIMITS", "TRACE_KEYS", "LIMIT_NAMES",
+]

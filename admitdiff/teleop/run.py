@@ -1,0 +1,107 @@
+"""``admitdiff teleop``: drive the simulated robot from a teleoperation device and record demonstrations.
+
+The loop runs at the policy rate (10 Hz). Each update: the device is read, the wrist pose is mapped and the
+hand retargeted (``TeleopSession``), and the resulting pose + finger targets are executed for 0.1 s by the
+SAME execution layer as policies and scripted demonstrators (``sim.executor.Executor`` in admittance mode,
+500 Hz admittance against the live F/T). The operator asks for no force (F_d = 0): the arm is compliant to
+contact with the task's gains, and the operator regulates force through the vibration feedback, as in the
+paper's system. Headless, the feedback is a terminal force gauge; with ``--haptics PORT`` it also goes to
+the vibration-motor controller.
+
+With ``--record DIR`` the episode is written to the same demonstration store as ``admitdiff collect``
+(observations, the reached-pose/finger/filtered-force label, the commanded point), so teleoperated and
+scripted demonstrations train alike. The simulator is imported only here, not by ``admitdiff.teleop``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from admitdiff import keys
+
+GAUGE_MAX_N = 20.0
+
+
+def force_gauge(force_n: float, width: int = 30, max_n: float = GAUGE_MAX_N) -> str:
+    """A terminal bar for the contact-force magnitude, e.g. ``|#######-----|  7.1 N``."""
+    f = float(np.clip(force_n / max_n, 0.0, 1.0))
+    n = int(round(f * width))
+    return f"|{'#' * n}{'-' * (width - n)}| {force_n:5.1f} N"
+
+
+def run_teleop(task: str, device: str, *, record: str | None = None, seed: int = 0, max_seconds: float | None = None,
+               haptics_port: str | None = None, images: bool = False, gauge: bool = True, stream=None) -> dict:
+    """Run one teleoperated episode; returns a summary (and the episode index when recorded)."""
+    from admitdiff.demos.base import observe, step_label
+    from admitdiff.sim.executor import Executor
+    from admitdiff.sim.tasks.base import TaskSim
+    from admitdiff.teleop.devices import open_device
+    from admitdiff.teleop.haptics import HapticsConfig, HapticsSender
+    from admitdiff.teleop.session import TeleopSession
+
+    if task not in keys.TASKS:
+        raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
+    if device.startswith("replay:"):
+        dev = open_device("replay", path=device.split(":", 1)[1])
+    else:
+        dev = open_device(device)
+    haptics = HapticsSender(HapticsConfig(), port=haptics_port) if haptics_port else None
+    sim = TaskSim(task, render=images, cameras=None if images else ())
+    params = sim.reset(seed=seed)
+    ex = Executor(sim, sim.task.cfg.admittance_config(), "admittance")
+    session = TeleopSession(dev, haptics=haptics)
+    r = sim.robot
+    session.start(r.ee_pos().copy(), r.ee_quat().copy(), r.fingers())
+    limit = sim.time_limit if max_seconds is None else float(max_seconds)
+    out = stream or sys.stderr
+    rows: dict[str, list] = {}
+    obs = observe(sim, images)
+    steps, warned = 0, False
+    t0 = time.perf_counter()
+    try:
+        while steps * keys.POLICY_DT < limit:
+            cmd = session.step(r.ee_pos().copy(), r.ee_quat().copy(), r.wrench()[:3], keys.POLICY_DT)
+            if cmd.quit:
+                break
+            point = cmd.action(force_d=np.zeros(3))
+            ex.execute(point)
+            steps += 1
+            row = dict(obs)
+            row[keys.ACTION] = step_label(sim, point)
+            row["pos_cmd"] = point
+            for k, v in row.items():
+                rows.setdefault(k, []).append(v)
+            obs = observe(sim, images)
+            if haptics is not None and haptics.degraded and not warned:
+                print(f"\nwarning: haptics port {haptics_port} lost ({haptics.last_error}); continuing without "
+                      "vibration feedback", file=out)
+                warned = True
+            if gauge:
+                print("\r" + force_gauge(float(np.linalg.norm(r.wrench()[:3]))) +
+                      ("  [engaged]" if cmd.engaged else "  [clutch out]"), end="", file=out, flush=True)
+    finally:
+        if gauge:
+            print(file=out)
+        session.close()
+        if haptics is not None:
+            haptics.close()
+    success = sim.success()
+    summary = {"task": task, "device": device, "seed": seed, "steps": steps, "success": bool(success),
+               "wall_s": round(time.perf_counter() - t0, 2)}
+    if record and steps:
+        import torch
+
+        from admitdiff.data import EpisodeMeta, EpisodeStore
+
+        store = EpisodeStore.open_or_create(record, task)
+        ep = {k: torch.from_numpy(np.ascontiguousarray(np.stack(v))) for k, v in rows.items()}
+        meta = EpisodeMeta(seed=seed, success=bool(success), task=task, rate_hz=1.0 / keys.POLICY_DT,
+                           params={k: float(v) for k, v in params.items()},
+                           info={"source": "teleop", "device": device, "force_d": "zero (compliant)"})
+        summary["episode"] = store.append_episode(ep, meta)
+        summary["store"] = str(record)
+    sim.close()
+    return summary
