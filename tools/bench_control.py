@@ -6,10 +6,13 @@ run with torch threads = 1, for 1 env and a batch of 64:
     controller     AdmittanceController.step, limits configured but inactive (the usual case) and active
                    (every env clamped, the worst case)
     control_path   one policy step: interpolate + 50 controller steps
+    numba_step     the compiled single-env step the sim loop uses (control.admittance_numba)
+    env            the full TorchRL env step through ChunkExecution (admittance mode) on a task scene,
+                   as physics steps/s, against raw mj_step of the same scene in the same run
 Each figure is the best of ``--repeats`` timed loops, by wall clock ("wall") and by this process's CPU time
 ("cpu", robust to other jobs time-slicing a shared machine); "load_avg_1min" says how busy the machine was.
 
-    python tools/bench_controller.py [--repeats 5] [--seconds 0.5] [--dtype float64]
+    python tools/bench_control.py [--repeats 5] [--seconds 0.5] [--dtype float64] [--task drawer]
 """
 
 from __future__ import annotations
@@ -109,16 +112,58 @@ def _bench_batch(B: int, dtype: torch.dtype, seconds: float, repeats: int) -> di
     return out
 
 
+def _bench_numba(seconds: float, repeats: int) -> dict[str, float]:
+    import numpy as np
+
+    from admitdiff.control import admittance_numba as anb
+
+    cf, cd, cs = anb.coefficients([6.0] * 3, [550.0] * 3, [3000.0] * 3, PHYSICS_DT)
+    lim = anb.limits(0.05, 0.5, 60.0)
+    p, v, z, flags = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, np.int64)
+    f = np.array([0.0, 0.0, 1.0])
+    anb.step(p, v, f, z, z, z, z, cf, cd, cs, PHYSICS_DT, lim, flags)  # compile
+
+    def run() -> None:
+        for _ in range(1000):
+            anb.step(p, v, f, z, z, z, z, cf, cd, cs, PHYSICS_DT, lim, flags)
+
+    return _best_rate(run, 1000, seconds, repeats)
+
+
+def _bench_env(task: str, repeats: int) -> dict[str, float]:
+    """Full env step (ChunkExecution, 8 points = 400 physics steps) vs raw mj_step, physics steps/s."""
+    from admitdiff.envs import make_env
+
+    env = make_env(task, low_dim=True, chunk=True, action_horizon=8, seed=0)
+    td = env.reset()
+    base = env.base_env
+    hold = torch.as_tensor(base.executor.current_point()).expand(8, ACTION_DIM).clone()
+    td["action"] = hold
+    env.step(td)  # warm-up (numba compile, allocations)
+    env_rate, raw_rate = 0.0, 0.0
+    for _ in range(repeats):
+        t = time.perf_counter()
+        env.step(td)
+        env_rate = max(env_rate, 8 * SUBSTEPS / (time.perf_counter() - t))
+        raw_rate = max(raw_rate, base.sim.raw_step_rate(8 * SUBSTEPS))
+    env.close()
+    return {"env_physics_steps_per_s": round(env_rate, 1), "mj_step_per_s": round(raw_rate, 1),
+            "ratio": round(env_rate / raw_rate, 3)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=0.5, help="duration of each timed loop")
     ap.add_argument("--dtype", choices=("float32", "float64"), default="float64")
+    ap.add_argument("--task", default="drawer", help="task scene for the full env step")
     args = ap.parse_args()
     torch.set_num_threads(1)
     dtype = getattr(torch, args.dtype)
     with torch.inference_mode():
         results = {f"envs_{B}": _bench_batch(B, dtype, args.seconds, args.repeats) for B in (1, 64)}
+    results["numba_step_1_env"] = _bench_numba(args.seconds, args.repeats)
+    results[f"env_{args.task}"] = _bench_env(args.task, args.repeats)
     print(json.dumps({
         "unit": "env-steps/s (one env-step = one 2 ms control substep of one env)",
         "results": results,
