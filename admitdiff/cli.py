@@ -87,6 +87,9 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="admitdiff", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
+    for name in LIGHTNING_COMMANDS:  # listed for --help; handled by LightningCLI in main()
+        sub.add_parser(name, help=f"LightningCLI {name}: admitdiff {name} -c conf/experiment/<task>_<method>.yaml "
+                                  "[--print_config] [overrides]", add_help=False)
     a = sub.add_parser("assets", help="download (once) and extract the UR5e + LEAP Hand models into the user cache")
     a.add_argument("--force", action="store_true", help="re-download and re-extract")
     a.add_argument("--quiet", action="store_true")
@@ -148,8 +151,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+LIGHTNING_COMMANDS = ("fit", "validate", "test")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in LIGHTNING_COMMANDS:
+        # LightningCLI owns these (YAML configs in conf/, --print_config, overrides): hand it the arguments
+        from admitdiff.training.cli import cli_main
+
+        cli_main(list(argv))
+        return 0
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

@@ -373,12 +373,7 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
             break
         phase = demo.last_phase
         trace = ex.execute(point)
-        r = sim.robot
-        label = np.empty(keys.ACTION_DIM)
-        label[keys.ACTION_POS] = r.ee_pos()
-        label[keys.ACTION_ROT6D] = mat_to_r6(r.ee_mat().copy())
-        label[keys.ACTION_FINGERS] = point[keys.ACTION_FINGERS]
-        label[keys.ACTION_FORCE] = r.wrench("world")[:3]
+        label = step_label(sim, point)
         row = dict(obs)
         row.update({keys.ACTION: label, DEMO_POINT: point, DEMO_GAINS: gains, DEMO_PHASE: phase,
                     TRACE_LIMITS: np.array([trace.limits[k] for k in LIMIT_NAMES]),

@@ -1,9 +1,10 @@
 """Drawer demonstrator: pre-shape index and middle fingers into a hook, lower them behind the bar handle, curl
 the distal joints under it, take up the slack, pull the drawer toward the robot with a steady force, let go.
 
-Phases: reach (move above the bar while the fingers take the hook shape; the LEAP fingers need ~2 s to
-settle, so the reach lasts about that) → hook (guarded descent until the palm side of the proximal phalanges
-rests on the bar, F_z > ``TOUCH_N``; lift a few mm and curl the distal joints under the bar) → contact (move
+Phases: reach (shape the hand at once and move high over the gap behind the bar) → hook (wait until the hook
+has formed, ``SETTLED_RAD``: the LEAP fingers need ~2 s; go straight down into the gap; guarded descent until
+the palm side of the proximal phalanges rests on the bar, F_z > ``TOUCH_N``; lift a few mm and curl the distal
+joints under the bar) → contact (move
 −X until the hanging phalanges touch the bar, F_x > ``ENGAGE_N``) → manipulate (p_d moves −X at ~5 cm/s with
 F_d_x = +``PULL_N`` (the expected reaction, FORCE SIGN of keys: env on hand) until the visible opening reaches
 ``OPEN_FRACTION`` of the travel) → release (F_d → 0, slack, uncurl, lift).
