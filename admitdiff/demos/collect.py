@@ -16,7 +16,6 @@ Evaluation seeds start at ``EVAL_SEED_BASE`` so that no evaluation seed occurs i
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -35,53 +35,49 @@ EPISODE_SEED_MIN = 1_000_000  # world seeds of env episodes; demonstration colle
 TRACE_KEYS = (keys.TRACE_FORCE, keys.TRACE_FORCE_DESIRED, keys.TRACE_POS_DESIRED, keys.TRACE_POS_CMD, keys.TRACE_POS)
 
 
-class AdmitDiffEnv(EnvBase):
-    """One task of admitdiff as a TorchRL env (batch size [], CPU)."""
+class ExecutionEnv(EnvBase):
+    """The 10 Hz env around any sim the ``Executor`` drives (our MuJoCo tasks, robosuite's): one action point
+    per step, the common observation keys and the 500 Hz traces, reward/termination, ChunkExecution support.
+
+    A subclass sets ``self.sim`` (``robot``, ``object_state()``, ``success()``, ``failure()``, ``close()``),
+    ``self.executor``, ``self.max_steps``, then calls ``_make_specs``; it may add observation keys through
+    ``_extra_specs`` / ``_extra_obs`` and randomizes the world in ``_reset_world``.
+    """
 
     batch_locked = True
 
-    def __init__(self, task: str, mode: str = "admittance", *, image_size: int | None = None,
-                 cameras: tuple[str, ...] | None = None, low_dim: bool = False, seed: int | None = None,
-                 device: str = "cpu", admittance_overrides: dict | None = None):
+    def __init__(self, device: str = "cpu"):
         super().__init__(device=device, batch_size=torch.Size([]))
-        from admitdiff.sim.tasks.base import TaskConfig, TaskSim
-
-        if mode not in MODES:
-            raise ValueError(f"unknown execution mode {mode!r}; choices are {list(MODES)}")
-        cfg = TaskConfig.load(task)
-        cams = () if low_dim else tuple(cameras if cameras is not None else cfg.cameras)
-        self.task_name, self.mode, self.low_dim = task, mode, low_dim
-        self.sim = TaskSim(task, cfg, render=bool(cams), image_size=image_size, cameras=cams)
-        adm = dict(cfg.admittance, **(admittance_overrides or {}))
-        from admitdiff.control.admittance import AdmittanceConfig
-
-        self.executor = Executor(self.sim, AdmittanceConfig.from_dict(adm), mode)
-        self.cameras = cams
-        self.max_steps = int(round(cfg.episode_seconds / keys.POLICY_DT))
-        self._make_specs()
-        self._rng = np.random.default_rng(seed)
-        self._episode_seed = seed
         self._t = 0
         self._succeeded = False
-        self.episode_seed = -1
         self.chunk_traces: list | None = None  # set by ChunkExecution to collect a chunk's traces
 
-    # ------------------------------------------------------------------ specs
+    # hooks
+    def _extra_specs(self) -> dict:
+        return {}
+
+    def _extra_obs(self) -> dict[str, torch.Tensor]:
+        return {}
+
+    def _reset_world(self) -> None:
+        raise NotImplementedError
+
+    def _finger_spec(self):
+        return Unbounded(shape=(keys.FINGER_DIM,), dtype=torch.float64)
+
+    # specs
     def _make_specs(self) -> None:
         f64 = torch.float64
         n = self.executor.substeps
         obs = {
             keys.EE_POS: Unbounded(shape=(3,), dtype=f64),
             keys.EE_ROT6D: Bounded(low=-1.0, high=1.0, shape=(6,), dtype=f64),
-            keys.FINGERS: Unbounded(shape=(keys.FINGER_DIM,), dtype=f64),
+            keys.FINGERS: self._finger_spec(),
             keys.WRENCH: Unbounded(shape=(6,), dtype=f64),
-            keys.OBJECT_STATE: Unbounded(shape=(self.sim.task.object_state_dim,), dtype=f64),
+            keys.OBJECT_STATE: Unbounded(shape=(int(np.asarray(self.sim.object_state()).shape[0]),), dtype=f64),
             keys.SUCCESS: Bounded(low=0, high=1, shape=(1,), dtype=torch.bool),
-            EPISODE_SEED: Unbounded(shape=(1,), dtype=torch.int64),
+            **self._extra_specs(),
         }
-        s = self.sim.scene_cfg.image_size
-        for cam in self.cameras:
-            obs[keys.CAMERA_KEYS[cam]] = Bounded(low=0, high=255, shape=(3, s, s), dtype=torch.uint8)
         for k in TRACE_KEYS:
             obs[k] = Unbounded(shape=(n, 3), dtype=f64)
         self.observation_spec = Composite(obs, shape=())
@@ -94,24 +90,20 @@ class AdmitDiffEnv(EnvBase):
         flag = lambda: Bounded(low=0, high=1, shape=(1,), dtype=torch.bool)  # noqa: E731
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=())
 
-    # ------------------------------------------------------------------ helpers
     def _observation(self, traces=None) -> dict[str, torch.Tensor]:
         r = self.sim.robot
         obs = {
-            keys.EE_POS: torch.as_tensor(r.ee_pos().copy()),
-            keys.EE_ROT6D: geo.matrix_to_rotation6d(torch.as_tensor(r.ee_mat().copy())),
+            keys.EE_POS: torch.as_tensor(np.array(r.ee_pos())),
+            keys.EE_ROT6D: geo.matrix_to_rotation6d(torch.as_tensor(np.array(r.ee_mat()))),
             keys.FINGERS: torch.as_tensor(r.fingers()),
             keys.WRENCH: torch.as_tensor(r.wrench()),
-            keys.OBJECT_STATE: torch.as_tensor(self.sim.object_state()),
+            keys.OBJECT_STATE: torch.as_tensor(np.asarray(self.sim.object_state(), dtype=np.float64)),
             keys.SUCCESS: torch.tensor([self._succeeded]),
-            EPISODE_SEED: torch.tensor([self.episode_seed], dtype=torch.int64),
+            **self._extra_obs(),
         }
-        for cam, img in self.sim.render().items():
-            obs[keys.CAMERA_KEYS[cam]] = torch.from_numpy(img)
-        n = self.executor.substeps
         if traces is None:
-            for k in TRACE_KEYS:
-                obs[k] = torch.zeros(n, 3, dtype=torch.float64)
+            zeros = torch.zeros(self.executor.substeps, 3, dtype=torch.float64)
+            obs.update({k: zeros.clone() for k in TRACE_KEYS})
         else:
             obs[keys.TRACE_FORCE] = torch.as_tensor(traces.force)
             obs[keys.TRACE_FORCE_DESIRED] = torch.as_tensor(traces.force_desired)
@@ -120,17 +112,15 @@ class AdmitDiffEnv(EnvBase):
             obs[keys.TRACE_POS] = torch.as_tensor(traces.pos)
         return obs
 
-    # ------------------------------------------------------------------ EnvBase API
+    # EnvBase API
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        self.episode_seed = int(self._rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
-        self.params = self.sim.reset(seed=self.episode_seed)
+        self._reset_world()
         self.executor.reset()
         self._t = 0
         self._succeeded = False
         td = TensorDict(self._observation(), batch_size=())
-        td.set("done", torch.tensor([False]))
-        td.set("terminated", torch.tensor([False]))
-        td.set("truncated", torch.tensor([False]))
+        for k in ("done", "terminated", "truncated"):
+            td.set(k, torch.tensor([False]))
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -142,7 +132,7 @@ class AdmitDiffEnv(EnvBase):
         newly = False
         if not self._succeeded and self.sim.success():
             self._succeeded = newly = True
-        failed = self.sim.task.failure(self.sim) is not None
+        failed = self.sim.failure() is not None
         terminated = self._succeeded or failed
         truncated = (self._t >= self.max_steps) and not terminated
         obs = self._observation(traces)
@@ -155,10 +145,50 @@ class AdmitDiffEnv(EnvBase):
         td.set("truncated", torch.tensor([truncated]))
         return td
 
-    def _set_seed(self, seed: int | None) -> None:
-        self._rng = np.random.default_rng(seed)
-        self._episode_seed = seed
-
     def close(self, *, raise_if_closed: bool = True) -> None:
         self.sim.close()
         super().close(raise_if_closed=raise_if_closed)
+
+
+class AdmitDiffEnv(ExecutionEnv):
+    """One task of admitdiff as a TorchRL env (batch size [], CPU)."""
+
+    def __init__(self, task: str, mode: str = "admittance", *, image_size: int | None = None,
+                 cameras: tuple[str, ...] | None = None, low_dim: bool = False, seed: int | None = None,
+                 device: str = "cpu", admittance_overrides: dict | None = None):
+        super().__init__(device=device)
+        from admitdiff.control.admittance import AdmittanceConfig
+        from admitdiff.sim.tasks.base import TaskConfig, TaskSim
+
+        if mode not in MODES:
+            raise ValueError(f"unknown execution mode {mode!r}; choices are {list(MODES)}")
+        cfg = TaskConfig.load(task)
+        cams = () if low_dim else tuple(cameras if cameras is not None else cfg.cameras)
+        self.task_name, self.mode, self.low_dim, self.cameras = task, mode, low_dim, cams
+        self.sim = TaskSim(task, cfg, render=bool(cams), image_size=image_size, cameras=cams)
+        adm = dict(cfg.admittance, **(admittance_overrides or {}))
+        self.executor = Executor(self.sim, AdmittanceConfig.from_dict(adm), mode)
+        self.max_steps = int(round(cfg.episode_seconds / keys.POLICY_DT))
+        self._rng = np.random.default_rng(seed)
+        self.episode_seed = -1
+        self._make_specs()
+
+    def _extra_specs(self) -> dict:
+        s = self.sim.scene_cfg.image_size
+        out = {EPISODE_SEED: Unbounded(shape=(1,), dtype=torch.int64)}
+        for cam in self.cameras:
+            out[keys.CAMERA_KEYS[cam]] = Bounded(low=0, high=255, shape=(3, s, s), dtype=torch.uint8)
+        return out
+
+    def _extra_obs(self) -> dict[str, torch.Tensor]:
+        out = {EPISODE_SEED: torch.tensor([self.episode_seed], dtype=torch.int64)}
+        for cam, img in self.sim.render().items():
+            out[keys.CAMERA_KEYS[cam]] = torch.from_numpy(img)
+        return out
+
+    def _reset_world(self) -> None:
+        self.episode_seed = int(self._rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
+        self.params = self.sim.reset(seed=self.episode_seed)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)

@@ -79,14 +79,12 @@ import mujoco
 import numpy as np
 import torch
 import yaml
-from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.data import Bounded, Unbounded
 
 from admitdiff import geometry as geo
 from admitdiff import keys
 from admitdiff.control.admittance import AdmittanceConfig
-from admitdiff.envs.base import TRACE_KEYS
+from admitdiff.envs.base import ExecutionEnv
 from admitdiff.sim.executor import MODES, Executor
 
 ROBOSUITE_TASKS = ("Door", "Wipe")
@@ -437,14 +435,12 @@ class RobosuiteSim:
         self.env.close()
 
 
-class RobosuiteEnv(EnvBase):
+class RobosuiteEnv(ExecutionEnv):
     """robosuite ``Door`` / ``Wipe`` (UR5e), 10 Hz: one action point (28,) per step, 50 physics steps each."""
-
-    batch_locked = True
 
     def __init__(self, task: str, mode: str = "admittance", *, seed: int | None = None, device: str = "cpu",
                  config: RobosuiteConfig | None = None, admittance_overrides: dict | None = None):
-        super().__init__(device=device, batch_size=torch.Size([]))
+        super().__init__(device=device)
         if task not in ROBOSUITE_TASKS:
             raise ValueError(f"unknown robosuite task {task!r}; choices are {list(ROBOSUITE_TASKS)}")
         if mode not in MODES:
@@ -457,99 +453,25 @@ class RobosuiteEnv(EnvBase):
         adm = AdmittanceConfig.from_dict(dict(cfg.admittance, **(admittance_overrides or {})))
         self.executor = Executor(self.sim, adm, mode)
         self.max_steps = int(round(cfg.episode_seconds / keys.POLICY_DT))
-        self._object_dim = int(self.sim.object_state().shape[0])
         self._make_specs()
-        self._t = 0
-        self._succeeded = False
-        self.chunk_traces: list | None = None  # set by ChunkExecution to collect a chunk's traces
 
-    def _make_specs(self) -> None:
-        f64 = torch.float64
-        n = self.executor.substeps
-        obs = {
-            keys.EE_POS: Unbounded(shape=(3,), dtype=f64),
-            keys.EE_ROT6D: Bounded(low=-1.0, high=1.0, shape=(6,), dtype=f64),
-            keys.FINGERS: Bounded(low=0.0, high=1.0, shape=(keys.FINGER_DIM,), dtype=f64),
-            keys.WRENCH: Unbounded(shape=(6,), dtype=f64),
-            keys.OBJECT_STATE: Unbounded(shape=(self._object_dim,), dtype=f64),
-            keys.SUCCESS: Bounded(low=0, high=1, shape=(1,), dtype=torch.bool),
-        }
+    def _finger_spec(self):
+        return Bounded(low=0.0, high=1.0, shape=(keys.FINGER_DIM,), dtype=torch.float64)
+
+    def _extra_specs(self) -> dict:
         if self.sim.robot._dof:
-            obs[GRIPPER_QPOS] = Unbounded(shape=self.sim.robot.gripper_qpos().shape, dtype=f64)
-        for k in TRACE_KEYS:
-            obs[k] = Unbounded(shape=(n, 3), dtype=f64)
-        self.observation_spec = Composite(obs, shape=())
-        r = self.sim.robot
-        low = np.concatenate([r.lo, -np.ones(6), r.finger_range[:, 0], -np.full(3, 200.0)])
-        high = np.concatenate([r.hi, np.ones(6), r.finger_range[:, 1], np.full(3, 200.0)])
-        self.action_spec = Bounded(low=torch.as_tensor(low), high=torch.as_tensor(high), shape=(keys.ACTION_DIM,),
-                                   dtype=f64)
-        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
-        flag = lambda: Bounded(low=0, high=1, shape=(1,), dtype=torch.bool)  # noqa: E731
-        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=())
+            return {GRIPPER_QPOS: Unbounded(shape=self.sim.robot.gripper_qpos().shape, dtype=torch.float64)}
+        return {}
 
-    def _observation(self, traces=None) -> dict[str, torch.Tensor]:
+    def _extra_obs(self) -> dict[str, torch.Tensor]:
         r = self.sim.robot
-        obs = {
-            keys.EE_POS: torch.as_tensor(r.ee_pos()),
-            keys.EE_ROT6D: geo.matrix_to_rotation6d(torch.as_tensor(r.ee_mat())),
-            keys.FINGERS: torch.as_tensor(r.fingers()),
-            keys.WRENCH: torch.as_tensor(r.wrench()),
-            keys.OBJECT_STATE: torch.as_tensor(self.sim.object_state()),
-            keys.SUCCESS: torch.tensor([self._succeeded]),
-        }
-        if r._dof:
-            obs[GRIPPER_QPOS] = torch.as_tensor(r.gripper_qpos())
-        n = self.executor.substeps
-        if traces is None:
-            for k in TRACE_KEYS:
-                obs[k] = torch.zeros(n, 3, dtype=torch.float64)
-        else:
-            obs[keys.TRACE_FORCE] = torch.as_tensor(traces.force)
-            obs[keys.TRACE_FORCE_DESIRED] = torch.as_tensor(traces.force_desired)
-            obs[keys.TRACE_POS_DESIRED] = torch.as_tensor(traces.pos_desired)
-            obs[keys.TRACE_POS_CMD] = torch.as_tensor(traces.pos_cmd)
-            obs[keys.TRACE_POS] = torch.as_tensor(traces.pos)
-        return obs
+        return {GRIPPER_QPOS: torch.as_tensor(r.gripper_qpos())} if r._dof else {}
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+    def _reset_world(self) -> None:
         self.sim.reset()
-        self.executor.reset()
-        self._t = 0
-        self._succeeded = False
-        td = TensorDict(self._observation(), batch_size=())
-        for k in ("done", "terminated", "truncated"):
-            td.set(k, torch.tensor([False]))
-        return td
-
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action")
-        if action.shape != (keys.ACTION_DIM,):
-            raise ValueError(f"{self.task_name}: action must have shape ({keys.ACTION_DIM},), got {tuple(action.shape)}")
-        traces = self.executor.execute(action.detach().to(torch.float64).cpu().numpy())
-        self._t += 1
-        newly = False
-        if not self._succeeded and self.sim.success():
-            self._succeeded = newly = True
-        failed = self.sim.failure() is not None
-        terminated = self._succeeded or failed
-        truncated = (self._t >= self.max_steps) and not terminated
-        obs = self._observation(traces)
-        if self.chunk_traces is not None:
-            self.chunk_traces.append({k: obs[k] for k in TRACE_KEYS})
-        td = TensorDict(obs, batch_size=())
-        td.set("reward", torch.tensor([1.0 if newly else 0.0]))
-        td.set("done", torch.tensor([terminated or truncated]))
-        td.set("terminated", torch.tensor([terminated]))
-        td.set("truncated", torch.tensor([truncated]))
-        return td
 
     def _set_seed(self, seed: int | None) -> None:
         self.sim.seed(seed)
-
-    def close(self, *, raise_if_closed: bool = True) -> None:
-        self.sim.close()
-        super().close(raise_if_closed=raise_if_closed)
 
 
 def make_robosuite_env(task: str, mode: str = "admittance", chunk: bool = False, action_horizon: int = 8, **kw):

@@ -181,3 +181,6 @@ class TaskSim(RobotSim):
 
     def success(self) -> bool:
         return bool(self.task.success(self))
+
+    def failure(self) -> str | None:
+        return self.task.failure(self)

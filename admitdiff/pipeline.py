@@ -1,0 +1,175 @@
+"""The end-to-end study: collect -> train (AdmitDiff teacher + student, DP, CP teacher + student) -> evaluate the
+paper's four methods -> report. ``admitdiff demo`` runs it for one task on a small CPU budget;
+``tools/reproduce.py`` runs it for all five tasks. Every stage is resumable: it is skipped when its output
+(a store with enough episodes, an export, a results folder with all its trials) is already there.
+
+Training goes through the same LightningCLI entry as ``admitdiff fit`` with the per-task experiment YAML of
+``conf/experiment/`` plus the overrides of a ``Preset`` (low-dimensional observations, model size, step
+budget), so a demo run is an ordinary, inspectable training run: ``runs/<study>/<task>/<method>/``.
+
+Methods (the paper's Table II rows):
+    dp               Diffusion Policy: DDPM, 100 steps, no force in observation or action
+    cp               Consistency Policy: EDM teacher -> CTM one-step student, no force
+    admitdiff_wo_fc  the AdmitDiff student executed in ``position`` mode (paper's "w/o FC" ablation)
+    admitdiff        the AdmitDiff student executed with admittance control
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from admitdiff import keys
+
+# training runs: name -> (experiment file suffix, needs force obs, teacher run it distills from)
+TRAININGS = {
+    "admitdiff_teacher": ("admitdiff_teacher", True, None),
+    "admitdiff_student": ("admitdiff_student", True, "admitdiff_teacher"),
+    "dp": ("dp", False, None),
+    "cp_teacher": ("cp_teacher", False, None),
+    "cp_student": ("cp_student", False, "cp_teacher"),
+}
+# evaluation cells: method -> (training run whose export is evaluated, execution mode)
+EVALS = {
+    "dp": ("dp", "position"),
+    "cp": ("cp_student", "position"),
+    "admitdiff_wo_fc": ("admitdiff_student", "position"),
+    "admitdiff": ("admitdiff_student", "admittance"),
+}
+
+
+@dataclass
+class Preset:
+    """How much of everything a study does. ``demo`` fits a 2-core CPU in ~20 minutes; ``full`` is the paper's
+    protocol scaled to what the policy needs (50 demonstrations, 20 trials)."""
+
+    name: str
+    episodes: int = 50               # demonstrations per task
+    trials: int = 20                 # evaluation episodes per method
+    workers: int = 2                 # collection and evaluation processes
+    steps: dict[str, int] = field(default_factory=lambda: {"admitdiff_teacher": 3000, "admitdiff_student": 1500,
+                                                           "dp": 3000, "cp_teacher": 3000, "cp_student": 1500})
+    batch_size: int = 128
+    low_dim: bool = True
+    unet_down_dims: tuple[int, ...] = (64, 128, 256)
+    lowdim_hidden_dim: int = 128
+    lowdim_feature_dim: int = 64
+    warmup_steps: int = 100
+    lr: float = 3e-4
+    logger: str = "wandb"            # wandb (offline) | csv | tensorboard
+
+    def __post_init__(self) -> None:
+        for k in self.steps:
+            if k not in TRAININGS:
+                raise ValueError(f"Preset.steps: unknown training run {k!r}; choices are {list(TRAININGS)}")
+        if self.logger not in ("wandb", "csv", "tensorboard"):
+            raise ValueError(f"Preset.logger must be wandb, csv or tensorboard, got {self.logger!r}")
+        if self.episodes < 1 or self.trials < 1 or self.workers < 1:
+            raise ValueError("Preset.episodes, trials and workers must be >= 1")
+
+
+PRESETS = {
+    "demo": Preset("demo", episodes=40, trials=10,
+                   steps={"admitdiff_teacher": 1500, "admitdiff_student": 500, "dp": 1500,
+                          "cp_teacher": 1500, "cp_student": 500}),
+    "smoke": Preset("smoke", episodes=2, trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
+                    lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
+                    steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,
+                           "cp_student": 2}),
+    "full": Preset("full"),
+}
+
+
+def _obs_keys(force: bool, low_dim: bool, cameras: list[str]) -> list[str]:
+    obs = [] if low_dim else [keys.CAMERA_KEYS[c] for c in cameras]
+    obs += [keys.EE_POS, keys.EE_ROT6D, keys.FINGERS]
+    if force:
+        obs.append(keys.WRENCH)
+    if low_dim:
+        obs.append(keys.OBJECT_STATE)
+    return obs
+
+
+def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: Path, runs_root: Path) -> list[str]:
+    """LightningCLI arguments for one training run of a study (on top of conf/experiment/<task>_<run>.yaml)."""
+    from admitdiff.sim.tasks.base import CONF_DIR, TaskConfig, task_class
+
+    suffix, force, teacher = TRAININGS[run]
+    tcfg = TaskConfig.load(task)
+    obs_dim = task_class(task).object_state_dim
+    args = ["fit", "-c", str(CONF_DIR.parent / "experiment" / f"{task}_{suffix}.yaml"), "--run_dir", str(run_dir),
+            "--data.data_root", str(store), "--data.batch_size", str(preset.batch_size),
+            "--data.obs_keys", json.dumps(_obs_keys(force, preset.low_dim, tcfg.cameras)),
+            "--trainer.max_steps", str(preset.steps[run]), "--trainer.max_epochs", "-1",
+            "--trainer.check_val_every_n_epoch", "1000000", "--trainer.limit_val_batches", "2",
+            "--model.init_args.optim.warmup_steps", str(preset.warmup_steps),
+            "--model.init_args.optim.lr", str(preset.lr)]
+    if teacher is None:  # the student inherits the architecture from its teacher
+        p = "--model.init_args.policy."
+        args += [p + "object_state_dim", str(obs_dim if preset.low_dim else 0),
+                 p + "unet.down_dims", json.dumps(list(preset.unet_down_dims)),
+                 p + "encoder.lowdim_hidden_dim", str(preset.lowdim_hidden_dim),
+                 p + "encoder.lowdim_feature_dim", str(preset.lowdim_feature_dim)]
+        if preset.low_dim:
+            args += [p + "cameras", "[]"]
+    else:
+        args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export")]
+    if preset.logger == "csv":
+        args += ["--trainer.logger", "lightning.pytorch.loggers.CSVLogger", "--trainer.logger.save_dir", str(run_dir)]
+    elif preset.logger == "tensorboard":
+        args += ["--trainer.logger", "lightning.pytorch.loggers.TensorBoardLogger",
+                 "--trainer.logger.save_dir", str(run_dir)]
+    return args
+
+
+def _results_complete(path: Path, trials: int) -> bool:
+    s = path / "summary.json"
+    return s.is_file() and json.loads(s.read_text()).get("trials", 0) >= trials
+
+
+def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
+              log=print) -> dict:
+    """Run (or resume) the study; returns {"report": path, "timings": {...}, "summaries": {...}}."""
+    from admitdiff.data import EpisodeStore
+    from admitdiff.demos.collect import CollectConfig, collect
+    from admitdiff.evaluation.report import build_report
+    from admitdiff.evaluation.rollout import evaluate
+    from admitdiff.training.cli import cli_main
+
+    root = Path(root)
+    results = Path(results) if results else root / "results"
+    timings: dict[str, float] = {}
+    summaries: dict[str, dict] = {}
+    for task in tasks:
+        if task not in keys.TASKS:
+            raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
+        store = root / "data" / task
+        t0 = time.perf_counter()
+        have = EpisodeStore.open(store).num_episodes if (store / "manifest.json").exists() else 0
+        if have < preset.episodes:
+            log(f"[{task}] collecting {preset.episodes} demonstrations ({preset.workers} workers)")
+            s = collect(CollectConfig(task=task, episodes=preset.episodes, out=str(store), workers=preset.workers))
+            log(f"[{task}] demonstrations: {s['successes']}/{s['collected']} succeeded in {s.get('wall_s', 0)} s")
+        timings[f"{task}/collect"] = round(time.perf_counter() - t0, 1)
+        runs_root = root / "runs" / task
+        for run in TRAININGS:
+            run_dir = runs_root / run
+            if (run_dir / "export" / "config.json").is_file():
+                continue
+            log(f"[{task}] training {run} ({preset.steps[run]} steps)")
+            t0 = time.perf_counter()
+            cli_main(train_overrides(task, run, preset, store, run_dir, runs_root))
+            timings[f"{task}/train/{run}"] = round(time.perf_counter() - t0, 1)
+        for method, (run, mode) in EVALS.items():
+            out = results / f"{task}_{method}"
+            if not _results_complete(out, preset.trials):
+                log(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)")
+                t0 = time.perf_counter()
+                evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
+                         out=out, video=True)
+                timings[f"{task}/eval/{method}"] = round(time.perf_counter() - t0, 1)
+            summaries[f"{task}/{method}"] = json.loads((out / "summary.json").read_text())
+    report = build_report([results], results / "report")
+    return {"report": str(report), "timings": timings, "summaries": summaries}

@@ -1,0 +1,56 @@
+"""Reproduce the paper's study in simulation: 5 tasks x 4 methods x 20 trials, then the report.
+
+    python tools/reproduce.py [--tasks insertion door drawer wipe draw] [--vision] [--out runs/study]
+                              [--preset full] [--results-md docs/results.md]
+
+Low-dimensional observations by default (CPU-sized); ``--vision`` trains on the task's cameras instead.
+Resumable: every finished cell (store, training run, evaluation) is skipped on a rerun, so an interrupted
+study continues where it stopped. At the end it writes ``docs/results.md`` with the commit, the seeds, the
+preset (configs) and the wall time next to the report's tables: only numbers this command produced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import subprocess
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    from admitdiff import keys
+    from admitdiff.pipeline import PRESETS, run_study
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument("--tasks", nargs="+", default=list(keys.TASKS), choices=list(keys.TASKS))
+    ap.add_argument("--preset", default="full", choices=sorted(PRESETS))
+    ap.add_argument("--vision", action="store_true", help="train on camera images instead of object state")
+    ap.add_argument("--out", default="runs/study")
+    ap.add_argument("--results-md", default="docs/results.md")
+    args = ap.parse_args()
+    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision)
+    t0 = time.perf_counter()
+    res = run_study(args.tasks, preset, root=args.out)
+    wall = time.perf_counter() - t0
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    report = Path(res["report"]).read_text()
+    md = [
+        "# admitdiff: reproduced results (simulation)", "",
+        f"Produced by `python tools/reproduce.py --preset {args.preset}{' --vision' if args.vision else ''} "
+        f"--tasks {' '.join(args.tasks)}` at commit `{commit}`; wall time {wall / 60:.1f} min (this run's "
+        "stages only; resumed stages are not re-timed).", "",
+        "Seeds: demonstrations use world seeds 0..episodes-1 per task; evaluation worlds are drawn from seed 0 "
+        "(every world seed >= 1,000,000, see each run's meta.json).", "",
+        "Preset:", "", "```json", json.dumps(dataclasses.asdict(preset), indent=2), "```", "",
+        "Stage timings (s):", "", "```json", json.dumps(res["timings"], indent=2), "```", "",
+        f"Report folder (plots, videos): `{Path(res['report']).parent}`", "",
+        report,
+    ]
+    Path(args.results_md).write_text("\n".join(md))
+    print(f"wrote {args.results_md}; report at {res['report']}")
+
+
+if __name__ == "__main__":
+    main()
