@@ -86,6 +86,7 @@ from admitdiff import keys
 from admitdiff.control.admittance import AdmittanceConfig
 from admitdiff.envs.base import ExecutionEnv
 from admitdiff.sim.executor import MODES, Executor
+from admitdiff.sim.robot import WristFT
 
 ROBOSUITE_TASKS = ("Door", "Wipe")
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf" / "robosuite"
@@ -209,7 +210,6 @@ class RobosuiteRobot:
         self._env, self.cfg = env, cfg
         self.lo, self.hi = np.asarray(cfg.workspace_low, float), np.asarray(cfg.workspace_high, float)
         self.finger_range = np.tile([0.0, 1.0], (keys.FINGER_DIM, 1))  # closure fractions, see module docstring
-        self._buf = np.zeros(6)
         self._wrench_filt = np.zeros(6)
         self.bind()
 
@@ -230,8 +230,11 @@ class RobosuiteRobot:
             if m.sensor_objid[sid] != self.site:
                 raise RuntimeError(f"robosuite sensor {g.important_sensors[key]!r} is not on {FT_SITE!r}")
             adr.append(slice(int(m.sensor_adr[sid]), int(m.sensor_adr[sid]) + 3))
-        self._f_adr, self._t_adr = adr
-        self._weight = m.body_subtreemass[self.ft_body] * m.opt.gravity  # (3,) N, world frame
+        # the same F/T conversion and filter as our own robot (admitdiff.sim.robot.WristFT); the filtered
+        # array persists across rebinds because the Executor holds it
+        self.ft = WristFT(m, d, self.site, adr[0].start, adr[1].start, self.cfg.ft_cutoff_hz)
+        self.ft.filt = self._wrench_filt
+        self._weight = self.ft.weight
         # the robot base (OSC "base" reference), world frame: for the docs and tests, not used in control
         self.base_pos = np.asarray(rb.composite_controller.get_controller_base_pose(ARM)[0], float).copy()
         self._dof = int(g.dof)
@@ -285,47 +288,20 @@ class RobosuiteRobot:
         return self.data.qpos[self._g_qpos_idx].copy()
 
     def wrench_raw(self) -> np.ndarray:
-        """(6,) [F N | tau N m] BY the environment ON the gripper, world frame, weight removed, unfiltered.
-
-        Torque about the F/T site. Statics of the sensed subtree: f_sensor = -F_env - weight (see the module
-        docstring); the weight's moment about the site uses the subtree's current centre of mass.
-        """
-        d, out = self.data, self._buf
-        R = d.site_xmat[self.site].reshape(3, 3)
-        np.dot(R, d.sensordata[self._f_adr], out=out[:3])
-        np.dot(R, d.sensordata[self._t_adr], out=out[3:])
-        np.negative(out, out=out)
-        out[:3] -= self._weight
-        lx, ly, lz = d.subtree_com[self.ft_body] - d.site_xpos[self.site]  # site -> subtree COM, m
-        wx, wy, wz = self._weight
-        out[3] -= ly * wz - lz * wy
-        out[4] -= lz * wx - lx * wz
-        out[5] -= lx * wy - ly * wx
-        return out.copy()
+        """(6,) [F N | τ N·m] BY the environment ON the gripper, world frame, gripper weight removed, unfiltered."""
+        return self.ft.raw()
 
     def wrench(self, frame: str = "world") -> np.ndarray:
         """Filtered wrench (6,) in ``frame``: 'world' or 'ee' (the F/T site frame)."""
-        w = self._wrench_filt
-        if frame == "world":
-            return w.copy()
-        if frame == "ee":
-            R = self.ee_mat()
-            return np.concatenate([R.T @ w[:3], R.T @ w[3:]])
-        raise ValueError(f"unknown frame {frame!r}; choices are ['world', 'ee']")
+        return self.ft.wrench(frame)
 
     def reset_filter(self) -> None:
         """Start the low-pass filter at the current raw reading (in place)."""
-        self._wrench_filt[:] = self.wrench_raw()
+        self.ft.reset()
 
     def update_wrench_filter(self, dt: float) -> None:
-        """First-order low-pass y += a (x - y), a = dt / (RC + dt), RC = 1 / (2 pi f_c); once per physics step,
-        in place (the Executor holds a reference to ``_wrench_filt``)."""
-        raw = self.wrench_raw()
-        if self.cfg.ft_cutoff_hz is None:
-            self._wrench_filt[:] = raw
-            return
-        a = dt / (1.0 / (2 * np.pi * self.cfg.ft_cutoff_hz) + dt)
-        self._wrench_filt += a * (raw - self._wrench_filt)
+        """Advance the low-pass by one physics step, in place (the Executor holds ``_wrench_filt``)."""
+        self.ft.update(dt)
 
     # ------------------------------------------------------------------ command
     def robosuite_action(self) -> np.ndarray:

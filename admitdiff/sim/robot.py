@@ -87,6 +87,55 @@ def quat_error(q_target: np.ndarray, q: np.ndarray) -> np.ndarray:
     return R.reshape(3, 3) @ err
 
 
+class WristFT:
+    """A wrist F/T sensor: MuJoCo ``force``/``torque`` sensors on a site, read in the keys.py convention
+    (the wrench BY the environment ON the hand, world frame, the weight of the sensed subtree removed at its
+    current centre of mass), and the first-order low-pass of the paper (``cutoff_hz``; None: no filter).
+
+    ``filt`` (6,) [F N | τ N·m, about the site] is updated IN PLACE by :meth:`update` after every physics
+    step, so the execution loop may hold a reference to it. Used by our robot and by the robosuite adapter.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, site: int, force_adr: int, torque_adr: int,
+                 cutoff_hz: float | None):
+        self.model, self.data, self.site = model, data, int(site)
+        self.body = int(model.site_bodyid[site])
+        self.f0, self.t0 = int(force_adr), int(torque_adr)
+        self.weight = model.body_subtreemass[self.body] * model.opt.gravity  # (3,) N, sensed subtree weight
+        self.cutoff_hz = cutoff_hz
+        self.filt = np.zeros(6)
+        self._raw = np.zeros(6)
+
+    def _run(self, alpha: float, filt: np.ndarray) -> None:
+        d = self.data
+        kernels.wrench_update(d.sensordata, self.f0, self.t0, d.site_xmat[self.site], d.site_xpos[self.site],
+                              d.subtree_com[self.body], self.weight, alpha, filt, self._raw)
+
+    def raw(self) -> np.ndarray:
+        """(6,) unfiltered reading (see the class docstring)."""
+        self._run(0.0, self.filt.copy())
+        return self._raw.copy()
+
+    def reset(self) -> None:
+        """Start the filter at the current raw reading."""
+        self.filt[:] = self.raw()
+
+    def update(self, dt: float) -> None:
+        """y += a (x − y), a = dt / (RC + dt), RC = 1 / (2π f_c). Call once per physics step."""
+        a = 1.0 if self.cutoff_hz is None else dt / (1.0 / (2 * np.pi * self.cutoff_hz) + dt)
+        self._run(a, self.filt)
+
+    def wrench(self, frame: str = "world") -> np.ndarray:
+        """Filtered wrench (6,), in ``frame`` 'world' or 'ee' (the sensor site frame)."""
+        w = self.filt
+        if frame == "world":
+            return w.copy()
+        if frame == "ee":
+            R = self.data.site_xmat[self.site].reshape(3, 3)
+            return np.concatenate([R.T @ w[:3], R.T @ w[3:]])
+        raise ValueError(f"unknown frame {frame!r}; choices are ['world', 'ee']")
+
+
 class Robot:
     """Cartesian + finger control and F/T sensing for one ``MjData`` of a scene from ``sim.scene``."""
 
@@ -112,10 +161,9 @@ class Robot:
         self.tip_sites = _ids(model, J.mjOBJ_SITE, [f"{t}_tip_site" for t in keys.FINGERTIPS])
         self.chain = kernels.ArmChain.from_model(model, self.site, self.arm_jnt)
         self._tau_ff = np.zeros(6)
-        self._wrench_buf = np.zeros(6)
-        self._wrench_filt = np.zeros(6)
-        self._f0, self._t0 = int(model.sensor_adr[fs]), int(model.sensor_adr[ts])
-        self._weight = model.body_subtreemass[self.ft_body] * model.opt.gravity  # (3,) N, sensed subtree weight
+        self.ft = WristFT(model, data, self.site, model.sensor_adr[fs], model.sensor_adr[ts], self.cfg.ft_cutoff_hz)
+        self._wrench_filt = self.ft.filt          # updated in place: the executor reads it every physics step
+        self._weight = self.ft.weight
         self._target_R9 = np.zeros(9)
         self._dadr = slice(int(self.arm_dadr[0]), int(self.arm_dadr[0]) + 6)
         if not np.array_equal(self.arm_dadr, np.arange(self.arm_dadr[0], self.arm_dadr[0] + 6)):
@@ -136,7 +184,7 @@ class Robot:
         d.qfrc_applied[:] = 0.0
         self._ik_fast(self.q_cmd, self.cmd_pos, self.ee_mat().copy())  # sets the payload feed-forward
         mujoco.mj_forward(self.model, d)  # sensors consistent with the new controls
-        self._wrench_filt[:] = self.wrench_raw()
+        self.ft.reset()
 
     # ------------------------------------------------------------------ readings
     def ee_pos(self, data: mujoco.MjData | None = None) -> np.ndarray:
@@ -158,34 +206,16 @@ class Robot:
         return self.data.site_xpos[self.tip_sites].copy()
 
     def wrench_raw(self) -> np.ndarray:
-        """(6,) [F N | τ N·m] exerted BY the environment ON the hand, world frame, weight removed, unfiltered.
-
-        Torque is about the F/T site origin. The sensor reports the wrench the PARENT applies to hold the
-        subtree: statics give f_sensor = −F_env − weight; ``sim.kernels.wrench_update`` flips it to the
-        env-on-hand convention and removes the weight at the subtree's current centre of mass.
-        """
-        d = self.data
-        scratch = self._wrench_filt.copy()
-        kernels.wrench_update(d.sensordata, self._f0, self._t0, d.site_xmat[self.site], d.site_xpos[self.site],
-                              d.subtree_com[self.ft_body], self._weight, 0.0, scratch, self._wrench_buf)
-        return self._wrench_buf.copy()
+        """(6,) [F N | τ N·m] exerted BY the environment ON the hand, world frame, weight removed, unfiltered."""
+        return self.ft.raw()
 
     def wrench(self, frame: str = "world") -> np.ndarray:
         """Filtered wrench (6,), in ``frame`` 'world' or 'ee' (the F/T site frame)."""
-        w = self._wrench_filt
-        if frame == "world":
-            return w.copy()
-        if frame == "ee":
-            R = self.ee_mat()
-            return np.concatenate([R.T @ w[:3], R.T @ w[3:]])
-        raise ValueError(f"unknown frame {frame!r}; choices are ['world', 'ee']")
+        return self.ft.wrench(frame)
 
     def update_wrench_filter(self, dt: float) -> None:
-        """First-order low-pass y += a (x − y), a = dt / (RC + dt), RC = 1 / (2π f_c). Call once per physics step."""
-        d = self.data
-        a = 1.0 if self.cfg.ft_cutoff_hz is None else dt / (1.0 / (2 * np.pi * self.cfg.ft_cutoff_hz) + dt)
-        kernels.wrench_update(d.sensordata, self._f0, self._t0, d.site_xmat[self.site], d.site_xpos[self.site],
-                              d.subtree_com[self.ft_body], self._weight, a, self._wrench_filt, self._wrench_buf)
+        """Advance the F/T low-pass by one physics step (``WristFT.update``)."""
+        self.ft.update(dt)
 
     # ------------------------------------------------------------------ targets
     def set_ee_target(self, pos, quat) -> None:
