@@ -84,6 +84,30 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+    import time
+
+    from admitdiff.pipeline import PRESETS, run_study
+
+    preset = PRESETS[args.preset]
+    if args.trials:
+        preset = dataclasses.replace(preset, trials=args.trials)
+    if args.workers:
+        preset = dataclasses.replace(preset, workers=args.workers)
+    out = args.out or f"runs/{args.preset}"
+    t0 = time.perf_counter()
+    print(f"admitdiff demo: preset {preset.name!r}, task {args.task}, output {out}")
+    res = run_study([args.task], preset, root=out)
+    report = open(res["report"]).read()
+    table = report.split("## Success rate", 1)[1].split("## Contact force per task", 1)[0]
+    print("\n## Success rate" + table)
+    print(json.dumps({"timings_s": res["timings"], "wall_s": round(time.perf_counter() - t0, 1)}, indent=2))
+    print(f"report: {res['report']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="admitdiff", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -148,6 +172,15 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--haptics", default=None, help="serial port of the vibration-motor controller (pyserial URL)")
     tp.add_argument("--image-size", type=int, default=0, help="also record camera images at this size (0: none)")
     tp.set_defaults(func=_cmd_teleop)
+
+    dm = sub.add_parser("demo", help="the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
+    dm.add_argument("--preset", choices=["demo", "smoke", "full"], default="demo",
+                    help="demo: ~20 min on 2 CPU cores; smoke: a minute (tests); full: the paper's 50 demos / 20 trials")
+    dm.add_argument("--task", default="drawer")
+    dm.add_argument("--trials", type=int, default=None, help="evaluation episodes per method (preset default)")
+    dm.add_argument("--workers", type=int, default=None)
+    dm.add_argument("--out", default=None, help="study folder (default runs/<preset>); reruns resume")
+    dm.set_defaults(func=_cmd_demo)
     return p
 
 
