@@ -1,0 +1,17 @@
+# Consistency Policy baseline -- CTM student (one-step), distilled from runs/door/cp_teacher/export, task door.
+run_dir: runs/door/cp_student
+trainer: ../trainer/default.yaml
+model:
+  class_path: admitdiff.training.modules.StudentModule
+  init_args:
+    teacher_path: runs/door/cp_teacher/export
+    ctm: ../model/ctm.yaml
+    optim: ../model/optim.yaml
+data:
+  data_root: data/door
+  obs_keys: [image_global, ee_pos, ee_rot6d, fingers]
+  obs_horizon: 2
+  pred_horizon: 16
+  action_horizon: 8
+  batch_size: 64
+  val_fraction: 0.1

@@ -1,0 +1,17 @@
+# AdmitDiff -- CTM student (one-step), distilled from runs/insertion/admitdiff_teacher/export, task insertion.
+run_dir: runs/insertion/admitdiff_student
+trainer: ../trainer/default.yaml
+model:
+  class_path: admitdiff.training.modules.StudentModule
+  init_args:
+    teacher_path: runs/insertion/admitdiff_teacher/export
+    ctm: ../model/ctm.yaml
+    optim: ../model/optim.yaml
+data:
+  data_root: data/insertion
+  obs_keys: [image_global, image_palm, ee_pos, ee_rot6d, fingers, wrench]
+  obs_horizon: 2
+  pred_horizon: 16
+  action_horizon: 8
+  batch_size: 64
+  val_fraction: 0.1

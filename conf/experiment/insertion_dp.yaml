@@ -1,0 +1,22 @@
+# Diffusion Policy baseline -- DDPM, 100 steps, no force in observation or action, task insertion.
+run_dir: runs/insertion/dp
+trainer: ../trainer/default.yaml
+model:
+  class_path: admitdiff.training.modules.DDPMModule
+  init_args:
+    policy:
+      method: dp
+      task: insertion
+      cameras: [global, palm]
+      encoder: ../model/encoder.yaml
+      unet: ../model/unet_baseline.yaml
+      ddpm: ../model/ddpm.yaml
+    optim: ../model/optim.yaml
+data:
+  data_root: data/insertion
+  obs_keys: [image_global, image_palm, ee_pos, ee_rot6d, fingers]
+  obs_horizon: 2
+  pred_horizon: 16
+  action_horizon: 8
+  batch_size: 64
+  val_fraction: 0.1

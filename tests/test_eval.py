@@ -1,0 +1,65 @@
+"""`admitdiff eval`: a tiny exported policy runs 2 short episodes through a real TorchRL collector."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from admitdiff import keys
+from admitdiff.data import EpisodeStore, compute_stats
+from admitdiff.models.config import DDPMConfig, EDMConfig, EncoderConfig, PolicyConfig, UNetConfig
+from admitdiff.models.policy import AdmitDiffPolicy
+from admitdiff.training.export import export_policy
+
+pytestmark = pytest.mark.mujoco
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    store_dir = root / "drawer"
+    subprocess.run([sys.executable, "-m", "admitdiff.cli", "collect", "--task", "drawer", "--episodes", "1",
+                    "--out", str(store_dir)], check=True, capture_output=True, timeout=300)
+    stats = compute_stats(EpisodeStore.open(store_dir), save=False)
+    out = {}
+    for method, sampler in (("admitdiff", "student"), ("dp", None)):
+        cfg = PolicyConfig(method=method, sampler=sampler, task="drawer", cameras=(), object_state_dim=3,
+                           unet=UNetConfig(down_dims=(16, 32), time_embed_dim=16),
+                           encoder=EncoderConfig(lowdim_hidden_dim=16, lowdim_feature_dim=8),
+                           edm=EDMConfig(num_steps=2), ddpm=DDPMConfig(num_inference_steps=2))
+        pol = AdmitDiffPolicy(cfg)
+        pol.set_stats(stats)
+        out[method] = export_policy(pol, stats, root / f"export_{method}")
+    return root, out
+
+
+def _eval(policy_dir, out, *extra):
+    cmd = [sys.executable, "-m", "admitdiff.cli", "eval", "--task", "drawer", "--policy", str(policy_dir),
+           "--trials", "2", "--out", str(out), *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+
+
+def test_eval_writes_results(exported, monkeypatch):
+    root, pol = exported
+    # short episodes: the env's time limit comes from the task config; cap it for the test
+    res = _eval(pol["admitdiff"], root / "res_adm", "--mode", "admittance")
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = json.loads((root / "res_adm" / "summary.json").read_text())
+    assert summary["trials"] == 2 and summary["method"] == "admitdiff"
+    meta = json.loads((root / "res_adm" / "meta.json").read_text())
+    assert all(s >= 1_000_000 for s in meta["episode_seeds"])  # no training seed reused
+    assert (root / "res_adm" / "episodes.csv").read_text().count("\n") == 3
+    assert len(list((root / "res_adm" / "traces").glob("ep_*.npz"))) == 2
+
+
+def test_wo_fc_label_and_incompatible_policy(exported):
+    root, pol = exported
+    res = _eval(pol["admitdiff"], root / "res_wo", "--mode", "position", "--trials", "1")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert json.loads((root / "res_wo" / "summary.json").read_text())["method"] == "admitdiff_wo_fc"
+    cfg = json.loads((pol["dp"] / "config.json").read_text())
+    cfg["task"] = cfg["policy_config"]["task"] = "door"
+    (pol["dp"] / "config.json").write_text(json.dumps(cfg))
+    res = _eval(pol["dp"], root / "res_bad")
+    assert res.returncode != 0 and "task" in res.stderr and "door" in res.stderr
