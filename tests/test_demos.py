@@ -145,8 +145,6 @@ def test_render_records_uint8_images_at_the_policy_rate():
 def test_bad_requests_fail_loudly(door_sim):
     with pytest.raises(ValueError, match="choices"):
         run_episode("pour", 0)
-    with pytest.raises(NotImplementedError, match="door"):
-        run_episode("insertion", 0)
     with pytest.raises(ValueError, match="seed"):
         run_episode("door", -1, sim=door_sim)
     with pytest.raises(ValueError, match="runs task 'door'"):

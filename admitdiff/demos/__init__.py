@@ -10,13 +10,18 @@ from admitdiff.demos.base import (DEMO_GAINS, DEMO_PHASE, DEMO_POINT, LIMIT_NAME
                                   run_episode)
 from admitdiff.demos.door import DoorDemonstrator
 from admitdiff.demos.drawer import DrawerDemonstrator
+from admitdiff.demos.draw import DrawDemonstrator
+from admitdiff.demos.insertion import InsertionDemonstrator
+from admitdiff.demos.wipe import WipeDemonstrator
 
 DEMONSTRATORS: dict[str, type[Demonstrator]] = {
-    cls.task_name: cls for cls in (DoorDemonstrator, DrawerDemonstrator)
+    cls.task_name: cls for cls in (DoorDemonstrator, DrawerDemonstrator, InsertionDemonstrator, WipeDemonstrator,
+                                   DrawDemonstrator)
 }
 
 __all__ = [
     "DEMONSTRATORS", "Demonstrator", "DemoNoise", "EpisodeRecord", "run_episode", "make_sim", "observe",
-    "DoorDemonstrator", "DrawerDemonstrator", "PHASES",
+    "DoorDemonstrator", "DrawerDemonstrator", "InsertionDemonstrator", "WipeDemonstrator", "DrawDemonstrator",
+    "PHASES",
     "DEMO_POINT", "DEMO_GAINS", "DEMO_PHASE", "TRACE_LIMITS", "TRACE_KEYS", "LIMIT_NAMES",
 ]

@@ -1,0 +1,30 @@
+"""The README's main command in its smoke preset: the whole pipeline (collect, train 5 runs, evaluate the
+paper's 4 methods, report) end to end on a tiny budget. Slow (about a minute or two); CI runs it."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.mujoco]
+
+
+def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
+    out = tmp_path / "smoke"
+    res = subprocess.run([sys.executable, "-m", "admitdiff.cli", "demo", "--preset", "smoke", "--out", str(out)],
+                         capture_output=True, text=True, timeout=1200)
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert "## Success rate" in res.stdout and "AdmitDiff (ours)" in res.stdout
+    for method in ("dp", "cp", "admitdiff_wo_fc", "admitdiff"):
+        summary = json.loads((out / "results" / f"drawer_{method}" / "summary.json").read_text())
+        assert summary["trials"] == 2 and summary["method"] == method
+    for run in ("admitdiff_teacher", "admitdiff_student", "dp", "cp_teacher", "cp_student"):
+        assert (out / "runs" / "drawer" / run / "export" / "model.safetensors").is_file()
+    report = (out / "results" / "report" / "report.md").read_text()
+    assert "contact_force_boxplot.png" in report and (out / "results" / "report" / "contact_force_boxplot.png").is_file()
+    assert list((out / "results" / "drawer_admitdiff" / "videos").glob("*.mp4"))
+    # a rerun resumes: every stage is found done and skipped
+    again = subprocess.run([sys.executable, "-m", "admitdiff.cli", "demo", "--preset", "smoke", "--out", str(out)],
+                           capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "training" not in again.stdout and "evaluating" not in again.stdout
