@@ -71,9 +71,10 @@ class Preset:
 
 
 PRESETS = {
-    "demo": Preset("demo", episodes=40, trials=10,
-                   steps={"admitdiff_teacher": 1500, "admitdiff_student": 500, "dp": 1500,
-                          "cp_teacher": 1500, "cp_student": 500}),
+    # sized to ~20 min on a quiet 2-core CPU (per-stage timings are printed and written to the report)
+    "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128),
+                   steps={"admitdiff_teacher": 800, "admitdiff_student": 200, "dp": 800,
+                          "cp_teacher": 800, "cp_student": 200}),
     "smoke": Preset("smoke", episodes=2, trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
                     lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,

@@ -38,7 +38,8 @@ class FacadePolicy(TensorDictModuleBase):
     """TensorDict policy over ``n_envs`` independent facade states of one ``AdmitDiffPolicy``.
 
     Reads the policy's observation keys (batch (n_envs,) or unbatched), resets the facade of every env
-    whose ``is_init`` is set, writes ``action`` (28,) per env and the inference latency (s).
+    whose ``is_init`` is set, writes ``action`` (28,) per env and the inference latency (s) of the calls
+    that predicted a new chunk (NaN for the calls served from the action queue).
     """
 
     def __init__(self, policy, n_envs: int, seed: int = 0):
@@ -63,9 +64,10 @@ class FacadePolicy(TensorDictModuleBase):
             if bool(sub.get("is_init").reshape(-1)[0]):
                 self.facades[b].reset()
             obs = {k: sub.get(k) for k in self.obs_keys}
+            infers = not self.facades[b]._action_queue  # this call predicts a new chunk
             t0 = time.perf_counter()
             a = self.facades[b].select_action(obs, self.generator)
-            lat.append(time.perf_counter() - t0)
+            lat.append(time.perf_counter() - t0 if infers else float("nan"))
             actions.append(a.to(torch.float64))
         if batched:
             td.set("action", torch.stack(actions))
@@ -195,7 +197,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         ep_seed = int(ep[0].get(EPISODE_SEED).reshape(-1)[0])
         tr = {k: torch.cat([n.get(k) for n in nxt]).numpy() for k in TRACE_KEYS}
         success = bool(nxt[-1].get(keys.SUCCESS).reshape(-1)[0])
-        lat = [float(s.get(LATENCY).reshape(-1)[0]) for s in ep]
+        lat = [x for x in (float(s.get(LATENCY).reshape(-1)[0]) for s in ep) if x == x]  # chunk inferences only
         m = episode_metrics(success=success, duration_s=len(ep) * keys.POLICY_DT, force=tr[keys.TRACE_FORCE],
                             force_desired=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], dt=dt,
                             latencies_s=lat, mode=mode)
