@@ -95,16 +95,7 @@ def mat_to_r6(R: np.ndarray) -> np.ndarray:
     return geo.matrix_to_rotation6d(torch.as_tensor(np.asarray(R), dtype=torch.float64)).numpy()
 
 
-def yaw_quat(angle: float) -> np.ndarray:
-    """Rotation about world +z by ``angle`` rad, wxyz."""
-    return np.array([math.cos(0.5 * angle), 0.0, 0.0, math.sin(0.5 * angle)])
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """R_a R_b (apply b first), wxyz numpy."""
-    out = np.zeros(4)
-    mujoco.mju_mulQuat(out, np.asarray(a, float), np.asarray(b, float))
-    return out
+from admitdiff.sim.tasks.tools import quat_mul, yaw_quat  # noqa: E402,F401  (one copy; re-exported)
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:

@@ -64,23 +64,9 @@ _RANDOMIZED = ("door_x_m", "door_y_m", "hinge_damping_nms", "hinge_frictionloss_
 
 def check_params(cfg: TaskConfig, required: dict[str, str], randomized: tuple[str, ...]) -> dict[str, float]:
     """Validate a task's fixed params (all present, finite, > 0) and randomization names; return floats."""
-    missing = [k for k in required if k not in cfg.params]
-    if missing:
-        raise ValueError(f"conf/task/{cfg.name}.yaml params: missing {missing}; expected "
-                         + "; ".join(f"{k} ({v})" for k, v in required.items()))
-    out = {}
-    for k in required:
-        v = float(cfg.params[k])
-        if not np.isfinite(v) or v <= 0:
-            raise ValueError(f"conf/task/{cfg.name}.yaml params.{k} must be > 0 ({required[k]}), got {cfg.params[k]!r}")
-        out[k] = v
-    missing_r = [k for k in randomized if k not in cfg.randomization]
-    if missing_r:
-        raise ValueError(f"conf/task/{cfg.name}.yaml randomization: missing {missing_r}; expected {list(randomized)}")
-    unknown = sorted(set(cfg.randomization) - set(randomized))
-    if unknown:
-        raise ValueError(f"conf/task/{cfg.name}.yaml randomization: unknown {unknown}; known {list(randomized)}")
-    return out
+    from admitdiff.sim.tasks.tools import check_task_params
+
+    return check_task_params(cfg, required, randomized, positive=True)
 
 
 def aim_global_camera(spec: mujoco.MjSpec, pos, target, fovy: float = 50.0) -> None:
