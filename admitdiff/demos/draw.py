@@ -37,14 +37,10 @@ PRESS_CREEP_M = 0.0005     # m per step of p_d z at a 100 % force error while dr
 
 class DrawDemonstrator(GraspingDemonstrator):
     task_name = "draw"
-    force_phase = "manipulate"
-    force_axis = 2
 
     def begin(self, obs):
         self.plan_pick(obs)
-        self._released = False
         self._planned = False
-        self.hand_yaw = 0.0
 
     def update(self, obs):
         if self.pick_update(obs):

@@ -39,10 +39,14 @@ class GraspingDemonstrator(Demonstrator):
     at the start of ``update`` (it returns True while it is still handling reach/grasp/lift)."""
 
     phase_names = GRASP_PHASES
+    force_phase = "manipulate"    # every tool task presses along world z while manipulating
+    force_axis = 2
     datum_slice = slice(0, 3)     # where the tool's grip datum (x, y, z) sits in object_state
 
     # ------------------------------------------------------------------ pick
     def plan_pick(self, obs) -> None:
+        self._released = False
+        self.hand_yaw = 0.0
         datum = obs[keys.OBJECT_STATE][self.datum_slice].copy()
         self.notes["tool_start_m"] = datum.tolist()
         # posture noise: one offset per joint shared by the three fingers and none on abduction or the thumb. The cage

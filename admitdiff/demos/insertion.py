@@ -42,16 +42,12 @@ SEAT_S = 2.5               # s, time allowed to seat
 
 class InsertionDemonstrator(GraspingDemonstrator):
     task_name = "insertion"
-    force_phase = "manipulate"
-    force_axis = 2
 
     def begin(self, obs):
         self.plan_pick(obs)
         self._stage_a = 0
-        self._released = False
         p = self.task.p
         self.seated_depth = p["prong_length_m"] - p["seat_tolerance_m"]
-        self.hand_yaw = 0.0
 
     def _yaw_error(self, s) -> float:
         """Heading the prong must still turn to match the hole (modulo 90°, the square's symmetry), rad."""

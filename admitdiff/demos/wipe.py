@@ -37,14 +37,10 @@ DONE_FRACTION = 0.99       # stop stroking once the visible erased fraction reac
 
 class WipeDemonstrator(GraspingDemonstrator):
     task_name = "wipe"
-    force_phase = "manipulate"
-    force_axis = 2
 
     def begin(self, obs):
         self.plan_pick(obs)
-        self._released = False
         self._approach_planned = False
-        self.hand_yaw = 0.0
 
     def update(self, obs):
         if self.pick_update(obs):
