@@ -163,8 +163,13 @@ def test_normalizer_maps_range_to_unit_interval_and_back():
     y = n.normalize("a", x)
     torch.testing.assert_close(y[:2, :2], torch.tensor([[-1.0, -1.0], [1.0, 1.0]]))
     torch.testing.assert_close(y[:, 2], torch.tensor([0.0, 0.0, 0.5]))     # constant dim: centred, unscaled
-    torch.testing.assert_close(n.unnormalize("a", y), x)
-    assert set(n.state_dict()) == {"ranges.a.center", "ranges.a.scale"}
+    torch.testing.assert_close(n.unnormalize("a", y[:2]), x[:2])
+    # a constant dim comes out pinned to its constant, whatever the network put there (sampler noise)
+    noisy = y.clone()
+    noisy[:, 2] = torch.tensor([0.9, -1.0, 0.5])
+    torch.testing.assert_close(n.unnormalize("a", noisy)[:, 2], torch.full((3,), 5.0))
+    torch.testing.assert_close(n.unnormalize("a", noisy)[:, :2], x[:, :2])
+    assert set(n.state_dict()) == {"ranges.a.center", "ranges.a.scale", "ranges.a.out_scale"}
 
 
 def test_normalizer_errors_name_the_key():

@@ -104,6 +104,7 @@ class UNetConfig:
     multi_level_fusion: bool = True     # fuse every up-sampling level's features (paper, Policy Design)
     fusion: Literal["sum", "concat"] = "sum"
     multi_head: bool = True             # one 4-conv head per action group (pose, fingers, force)
+    full_res_skip: bool = True          # feed the first level's features back at full length (see unet1d)
 
     def __post_init__(self) -> None:
         self.down_dims = tuple(self.down_dims)

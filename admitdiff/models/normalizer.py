@@ -7,8 +7,11 @@ Images are not normalized here: the image encoder scales uint8 to [0, 1] itself.
     x_n = (x - center) / scale,   center = (max + min) / 2,   scale = (max - min) / 2
     x   = x_n * scale + center
 
-A dimension whose range is below ``range_eps`` (a constant in the data) gets ``scale = 1``: it maps to 0
-at the constant and passes deviations through unscaled instead of dividing by ~0.
+A dimension whose range is below ``range_eps`` (a constant in the data) gets ``scale = 1`` on the way in: it
+maps to 0 at the constant and passes deviations through unscaled instead of dividing by ~0. On the way out
+(``unnormalize``) such a dimension is PINNED to its constant: the data says nothing else about it, and a
+sampler's leftover noise there would otherwise come out as-is (measured: +-1 rad on the LEAP abduction
+joints the drawer demonstrations hold at exactly 0, enough to spread the hooking fingers).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ class _Range(nn.Module):
         # NaN until fitted: using an unfitted normalizer raises instead of silently passing data through.
         self.register_buffer("center", torch.full((dim,), float("nan")))
         self.register_buffer("scale", torch.full((dim,), float("nan")))
+        self.register_buffer("out_scale", torch.full((dim,), float("nan")))  # 0 on constant dims
 
 
 class MinMaxNormalizer(nn.Module):
@@ -61,10 +65,11 @@ class MinMaxNormalizer(nn.Module):
             if (hi < lo).any():
                 raise ValueError(f"stats for {k!r}: max < min at dims {torch.nonzero(hi < lo).flatten().tolist()}")
             half = (hi - lo) / 2
-            half = torch.where(half < self.range_eps / 2, torch.ones_like(half), half)
+            constant = half < self.range_eps / 2
             r = self.ranges[k]
             r.center.copy_(((hi + lo) / 2).to(r.center.dtype))
-            r.scale.copy_(half.to(r.scale.dtype))
+            r.scale.copy_(torch.where(constant, torch.ones_like(half), half).to(r.scale.dtype))
+            r.out_scale.copy_(torch.where(constant, torch.zeros_like(half), half).to(r.out_scale.dtype))
 
     @staticmethod
     def _stat(stats: Mapping[str, Tensor], name: str) -> Tensor:
@@ -91,5 +96,6 @@ class MinMaxNormalizer(nn.Module):
         return (x - r.center) / r.scale
 
     def unnormalize(self, key: str, x: Tensor) -> Tensor:
+        """Inverse of :meth:`normalize`, except that constant dimensions come out as their constant."""
         r = self._range(key, x)
-        return x * r.scale + r.center
+        return x * r.out_scale + r.center

@@ -108,6 +108,11 @@ class ConditionalUnet1D(nn.Module):
             ]))
             up_channels.append(cin)
         start = dims[1]
+        # Diffusion Policy's up path never consumes the first (full-length) level's skip, so every
+        # per-step detail of the noisy sample must cross the T/2 level; narrow networks then learn some
+        # action dims (e.g. 16 finger joints) very slowly. The full-length skip closes that gap.
+        self.skip0 = (ConditionalResidualBlock1D(2 * start, start, cond_dim, k, g)
+                      if config.full_res_skip and n_levels > 1 else None)
         self.fusion = (MultiLevelFusion(up_channels, start, length, config.fusion)
                        if config.multi_level_fusion and up_channels else None)
         if config.multi_head:
@@ -159,4 +164,6 @@ class ConditionalUnet1D(nn.Module):
             levels.append(x)                                                    # (B, C_level, T_level)
         if self.fusion is not None:
             x = self.fusion(levels)                                             # (B, C0, T)
+        if self.skip0 is not None:
+            x = self.skip0(torch.cat([x, skips[0]], dim=1), cond)               # (B, C0, T)
         return self.head(x).transpose(1, 2)                                     # (B, T, D)
