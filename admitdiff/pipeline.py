@@ -72,9 +72,11 @@ class Preset:
 
 PRESETS = {
     # sized to ~20 min on a quiet 2-core CPU (per-stage timings are printed and written to the report)
-    "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128),
-                   steps={"admitdiff_teacher": 800, "admitdiff_student": 200, "dp": 800,
-                          "cp_teacher": 800, "cp_student": 200}),
+    # (measured: docs/results.md). Every method gets the same budget: 2000 steps for each teacher and DP, 400
+    # distillation steps for each student, lr 1e-3 (small networks, short cosine schedule).
+    "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
+                   steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
+                          "cp_teacher": 2000, "cp_student": 400}),
     "smoke": Preset("smoke", episodes=2, trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
                     lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,

@@ -21,7 +21,7 @@ STD = 0.08
 SIGMA_DATA = 0.5
 HEADS = {"xy": slice(0, 2)}
 SIGMA_MIN, SIGMA_MAX = 0.002, 80.0
-WEIGHTING = "none"   # the default EDMConfig.loss_weighting: the paper's unweighted pseudo-Huber L_DSM
+WEIGHTING = "edm"    # the default EDMConfig.loss_weighting (EDM lambda(sigma) inside the pseudo-Huber)
 
 
 def sample_data(n: int, generator: torch.Generator) -> Tensor:

@@ -65,12 +65,17 @@ def test_unet_shapes_with_fusion_and_heads(fusion):
 
 def test_prediction_head_steps_channels_down_by_halves():
     def widths(head):
-        return [(c.in_channels, c.out_channels) for c in head.modules() if isinstance(c, nn.Conv1d)]
+        return [(c.in_channels, c.out_channels) for c in head.layers.modules() if isinstance(c, nn.Conv1d)]
 
     assert widths(PredictionHead(256, 9, kernel_size=5)) == [(256, 128), (128, 64), (64, 32), (32, 9)]
     # a narrow network never squeezes below the head's output dim (no rank bottleneck before the output)
     assert widths(PredictionHead(64, 16, kernel_size=5)) == [(64, 32), (32, 16), (16, 16), (16, 16)]
     assert not any(isinstance(m, nn.GroupNorm) for m in PredictionHead(64, 16, 5).modules())
+    # beside the stack, a zero-initialized linear read-out: at initialization the head IS the 4-conv stack
+    head = PredictionHead(64, 16, 5)
+    x = torch.randn(2, 64, 16)
+    assert (head.skip.in_channels, head.skip.out_channels) == (64, 16)
+    torch.testing.assert_close(head(x), head.layers(x))
 
 
 def test_each_head_writes_exactly_its_action_slice():

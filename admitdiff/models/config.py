@@ -135,7 +135,7 @@ class EDMConfig:
     p_mean: float = -1.2                 # ln(sigma) ~ N(P_mean, P_std^2) in training (EDM Table 1)
     p_std: float = 1.2
     num_steps: int = 100                 # Heun steps at inference (paper: 100 denoising steps)
-    loss_weighting: Literal["edm", "none"] = "none"  # see models/edm.py: paper's unweighted L_DSM
+    loss_weighting: Literal["edm", "none"] = "edm"  # see models/edm.py: EDM's lambda(sigma); none = unweighted
     huber_c: float = 0.005               # pseudo-Huber c = huber_c * sqrt(D_head) (paper Eq. L_DSM)
 
     def __post_init__(self) -> None:

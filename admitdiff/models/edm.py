@@ -13,15 +13,16 @@ computed PER SAMPLE and PER HEAD over the head's flattened (T, D_h) block (padde
 c = 0.005 sqrt(D_h) (D_h = the head's action dim: 9 pose, 16 fingers, 3 force). Heads are summed with
 weights.
 
-Weighting (``EDMConfig.loss_weighting``). Default ``"none"``: the paper's L_DSM as written,
-E[rho(A_0, D(A_t; t))], unweighted in data space. Option ``"edm"``: EDM's lambda(sigma) = 1 / c_out^2
-(Table 1) applied INSIDE the metric, rho_lambda = sqrt(lambda ||D - A_0||^2 + c^2) - c; for small errors
-this is lambda ||D - A_0||^2 / (2c), EDM's weighted L2 (= unweighted L2 on the network output F), for large
-ones it grows linearly. (Consistency Policy multiplies rho by lambda instead; since rho's gradient is
-bounded, that scales the gradient by lambda ~ 1/sigma^2 at small sigma.) The default follows the paper's
-equation; relative to "edm" it down-weights sigma << sigma_data (the gradient on F scales with c_out ~ sigma
-there), where the denoiser is close to the identity anyway. Both recovered the modes of the toy mixture in
-development; the test suite runs the default.
+Weighting (``EDMConfig.loss_weighting``). Default ``"edm"``: EDM's lambda(sigma) = 1 / c_out^2 (Table 1)
+applied INSIDE the metric, rho_lambda = sqrt(lambda ||D - A_0||^2 + c^2) - c; for small errors this is
+lambda ||D - A_0||^2 / (2c), EDM's weighted L2 (= unweighted L2 on the network output F), for large ones it
+grows linearly. (Consistency Policy multiplies rho by lambda instead; since rho's gradient is bounded, that
+scales the gradient by lambda ~ 1/sigma^2 at small sigma.) Option ``"none"``: the paper's L_DSM read
+literally, E[rho(A_0, D(A_t; t))] unweighted in data space. The paper does not say which it trains with;
+EDM and Consistency Policy weight, and so do we by default: unweighted, the gradient on F scales with
+c_out ~ sigma below sigma_data, the denoiser learns to remove small noise slowly, and the sampled chunks keep
+it (measured on the drawer demonstrations after 2500 steps: chunk-to-chunk-step jitter 22 mm unweighted vs
+5 mm weighted, closed-loop success 3/8 vs 8/8; docs/architecture.md, "Policy choices").
 """
 
 from __future__ import annotations

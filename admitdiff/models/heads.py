@@ -54,8 +54,14 @@ class PredictionHead(nn.Module):
             nn.Conv1d(w[3], out_dim, 1),
         )
 
+        # linear read-out beside the conv stack (zero-initialized, so it starts as the plain stack): the
+        # narrow Mish layers of a small network otherwise slow down learning the per-step detail
+        self.skip = nn.Conv1d(in_ch, out_dim, 1)
+        nn.init.zeros_(self.skip.weight)
+        nn.init.zeros_(self.skip.bias)
+
     def forward(self, x: Tensor) -> Tensor:
-        return self.layers(x)
+        return self.layers(x) + self.skip(x)
 
 
 class SingleHead(nn.Module):

@@ -6,5 +6,5 @@ rho: 7.0
 p_mean: -1.2
 p_std: 1.2
 num_steps: 100               # paper: the teacher is trained "for 100 denoising steps"
-loss_weighting: none         # paper's unweighted L_DSM; edm = lambda(sigma) inside the metric (models/edm.py)
+loss_weighting: edm          # EDM lambda(sigma) inside the metric; none = paper's L_DSM unweighted (models/edm.py)
 huber_c: 0.005               # c = 0.005 sqrt(D_head)
