@@ -59,6 +59,8 @@ class Preset:
     warmup_steps: int = 100
     lr: float = 3e-4
     logger: str = "wandb"            # wandb (offline) | csv | tensorboard
+    # intermediate sigmas of the students' sampling chain (CTMConfig.sample_sigmas); () = the paper's one step
+    student_sample_sigmas: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         for k in self.steps:
@@ -73,10 +75,13 @@ class Preset:
 PRESETS = {
     # sized to ~20 min on a quiet 2-core CPU (per-stage timings are printed and written to the report)
     # (measured: docs/results.md). Every method gets the same budget: 2000 steps for each teacher and DP, 400
-    # distillation steps for each student, lr 1e-3 (small networks, short cosine schedule).
+    # distillation steps for each student, lr 1e-3 (small networks, short cosine schedule). 400 CTM steps do
+    # not take the one-step jump far from its initialization (the teacher's sigma_max denoiser: ~15 mm
+    # step-to-step jitter on the training windows), so both students (CP and AdmitDiff) sample with a two-step
+    # chain sigma_max -> 0.5 -> sigma_min (4 mm); the full preset keeps the paper's single step.
     "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
-                          "cp_teacher": 2000, "cp_student": 400}),
+                          "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
     "smoke": Preset("smoke", episodes=2, trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
                     lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,
@@ -118,7 +123,8 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
         if preset.low_dim:
             args += [p + "cameras", "[]"]
     else:
-        args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export")]
+        args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export"),
+                 "--model.init_args.ctm.sample_sigmas", json.dumps(list(preset.student_sample_sigmas))]
     if preset.logger == "csv":
         args += ["--trainer.logger", "lightning.pytorch.loggers.CSVLogger", "--trainer.logger.save_dir", str(run_dir)]
     elif preset.logger == "tensorboard":

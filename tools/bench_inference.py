@@ -1,9 +1,9 @@
 """Inference latency of the policy facade (``predict_chunk``: encoder + sampler), batch 1, CPU, as JSON.
 
-    python tools/bench_inference.py [--repeats 20] [--threads 1] [--teacher-steps 100]
+    python tools/bench_inference.py [--repeats 20] [--threads 1] [--teacher-steps 100] [--down-dims 256,512,1024]
 
-Paper-size networks (DP U-Net 256/512/1024, ResNet-18 per camera), random weights (latency does not
-depend on them). Two observation modes: low-dim (proprioception + wrench + object state) and vision
+Paper-size networks by default (DP U-Net 256/512/1024, ResNet-18 per camera); ``--down-dims 64,128,256``
+measures the ``full`` preset's CPU-sized U-Net. Random weights (latency does not depend on them). Two observation modes: low-dim (proprioception + wrench + object state) and vision
 (2 cameras, 96x96 uint8). Three samplers: the EDM teacher (Heun, ``--teacher-steps`` steps = 2N-1 network
 evaluations), the CTM student (1 evaluation) and DP (DDPM, 100 evaluations).
 
@@ -23,7 +23,7 @@ import time
 import torch
 
 from admitdiff import keys
-from admitdiff.models import AdmitDiffPolicy, DDPMConfig, EDMConfig, PolicyConfig
+from admitdiff.models import AdmitDiffPolicy, DDPMConfig, EDMConfig, PolicyConfig, UNetConfig
 
 
 def _stats(cfg: PolicyConfig) -> dict[str, torch.Tensor]:
@@ -67,7 +67,9 @@ def main() -> None:
     ap.add_argument("--teacher-steps", type=int, default=100)
     ap.add_argument("--modes", default="lowdim,vision")
     ap.add_argument("--device", default="cpu", help="cpu (the reported targets) or cuda")
+    ap.add_argument("--down-dims", default="256,512,1024", help="U-Net channels per level (paper: 256,512,1024)")
     args = ap.parse_args()
+    down_dims = tuple(int(x) for x in args.down_dims.split(","))
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -78,7 +80,9 @@ def main() -> None:
         for name, kw in (("teacher", dict(method="admitdiff", sampler="teacher")),
                          ("student", dict(method="admitdiff", sampler="student")),
                          ("dp", dict(method="dp"))):
-            cfg = PolicyConfig(**modes[mode], **kw, edm=EDMConfig(num_steps=args.teacher_steps), ddpm=DDPMConfig())
+            unet = UNetConfig(down_dims=down_dims, multi_level_fusion=name != "dp", multi_head=name != "dp")
+            cfg = PolicyConfig(**modes[mode], **kw, edm=EDMConfig(num_steps=args.teacher_steps), ddpm=DDPMConfig(),
+                               unet=unet)
             policy = AdmitDiffPolicy(cfg).eval()
             policy.set_stats(_stats(cfg))
             policy = policy.to(device)
@@ -97,7 +101,7 @@ def main() -> None:
         targets[f"{mode}_student_speedup_vs_teacher"] = round(speedup, 1)
         targets[f"{mode}_student_at_least_30x_faster"] = speedup >= 30.0
     print(json.dumps({"device": str(device), "cpu": platform.processor() or platform.machine(), "threads": args.threads,
-                      "torch": torch.__version__, "results": results, "targets": targets}, indent=2))
+                      "unet_down_dims": list(down_dims), "torch": torch.__version__, "results": results, "targets": targets}, indent=2))
 
 
 if __name__ == "__main__":
