@@ -96,6 +96,29 @@ def test_serial_and_parallel_envs():
         env.close()
 
 
+def test_parallel_env_executes_the_same_motion_as_serial():
+    """A ParallelEnv worker reuses its shared-memory action buffer; the executor must keep a copy of the last
+    point (its next interpolation knot). A ramp of points gives identical tracking in both, to the bit."""
+    make = functools.partial(make_env, "drawer", low_dim=True)
+    reached = {}
+    for cls in (SerialEnv, ParallelEnv):
+        env = cls(2, make)
+        env.set_seed(0)
+        td = env.reset()
+        a = torch.zeros(2, keys.ACTION_DIM, dtype=torch.float64)
+        a[:, keys.ACTION_ROT6D] = td[keys.EE_ROT6D]
+        path = []
+        for t in range(4):
+            a[:, keys.ACTION_POS] = torch.tensor([0.45 + 0.01 * (t + 1), 0.0, 0.30])   # 10 cm/s along +x
+            td = env.step(td.set("action", a.clone())).get("next").clone()
+            path.append(td[keys.EE_POS])
+        reached[cls.__name__] = torch.stack(path)
+        env.close()
+    assert torch.equal(reached["SerialEnv"], reached["ParallelEnv"])
+    # with the interpolation's velocity feed-forward the arm keeps up with the ramp (a lagging copy did not)
+    assert float((reached["SerialEnv"][-1, :, 0] - 0.49).abs().max()) < 0.008   # the aliased copy lagged 16 mm
+
+
 def test_unknown_task_and_mode():
     with pytest.raises(ValueError, match="choices"):
         make_env("pour")

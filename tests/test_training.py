@@ -188,7 +188,9 @@ def test_ddpm_overfits_a_tiny_fixed_set(datamodule):
     trainer(250).fit(module, train_dataloaders=fixed_loader(batch, 250))
     loss1, s1 = _loss(module, batch), _sampled_mse(module.online, batch)
     print(f"ddpm loss {loss0:.3f} -> {loss1:.3f} sampled {s0:.4f} -> {s1:.4f}")
-    assert loss1 < loss0 / 1.4
+    # the criterion: the epsilon loss falls at least 10x (measured 13x; before the U-Net's
+    # full-length skip the finger dims did not learn and it plateaued at 1.6x)
+    assert loss1 < loss0 / 10
 
 
 # ---- logging, checkpoints, resume ------------------------------------------------------------------------

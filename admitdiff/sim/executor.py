@@ -80,7 +80,10 @@ class Executor:
 
     def execute(self, point: np.ndarray) -> StepTrace:
         """Run one policy step toward ``point`` (28,). NaN or a wrong shape raises before any physics step."""
-        point = np.asarray(point, dtype=np.float64)
+        # a COPY: the point is kept as the next step's first knot, and a caller's buffer may be reused (a
+        # ParallelEnv worker's shared-memory action is overwritten by the next action before the next call;
+        # keeping a view made every step interpolate from the new point to itself, with zero feed-forward)
+        point = np.array(point, dtype=np.float64, copy=True)
         if point.shape != (keys.ACTION_DIM,):
             raise ValueError(f"action point must have shape ({keys.ACTION_DIM},) = "
                              f"[pos 3 | rot6d 6 | fingers 16 | force 3], got {point.shape}")
