@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from admitdiff import keys
+from admitdiff.models.normalizer import unit_stats
 from admitdiff.models import AdmitDiffPolicy, CTMConfig, PolicyConfig, UNetConfig, ctm, edm
 from admitdiff.models.config import EncoderConfig
 from diffusion_toy import (HEADS, SIGMA_DATA, SIGMA_MAX, SIGMA_MIN, ToyNet, cosine, jump_fn, mode_stats, one_step,
@@ -34,14 +35,6 @@ def tiny_policy_config(**kw) -> PolicyConfig:
     return PolicyConfig(**base)
 
 
-def unit_stats(cfg: PolicyConfig) -> dict[str, torch.Tensor]:
-    out = {}
-    for k in cfg.normalized_dims():
-        d = keys.ACTION_DIM if k == keys.ACTION else cfg.obs_spec()[k][0]
-        out[f"{k}.min"], out[f"{k}.max"] = -torch.ones(d), torch.ones(d)
-    return out
-
-
 def random_batch(cfg: PolicyConfig, b: int, g: torch.Generator) -> dict[str, torch.Tensor]:
     batch = {k: torch.rand(b, cfg.obs_horizon, *shape, generator=g) * 2 - 1 for k, shape in cfg.obs_spec().items()}
     batch[keys.ACTION] = torch.rand(b, cfg.pred_horizon, keys.ACTION_DIM, generator=g) * 2 - 1
@@ -61,7 +54,7 @@ def test_student_initialized_from_teacher_is_the_teachers_euler_step():
     torch.manual_seed(0)
     cfg = tiny_policy_config(sampler="teacher")
     teacher = AdmitDiffPolicy(cfg)
-    teacher.set_stats(unit_stats(cfg))
+    teacher.set_stats(unit_stats(cfg.normalized_dims()))
     student = AdmitDiffPolicy.student_from_teacher(teacher)
     assert student.config.sampler == "student" and student.net.unet.two_time
     cond = torch.randn(3, teacher.net.encoder.cond_dim)
@@ -134,7 +127,7 @@ def test_policy_distillation_loss_gradient_is_nonzero_for_the_unet_student():
     torch.manual_seed(0)
     cfg = tiny_policy_config(sampler="teacher", ctm=CTMConfig(k_dsm=0.0))
     teacher = AdmitDiffPolicy(cfg)
-    teacher.set_stats(unit_stats(cfg))
+    teacher.set_stats(unit_stats(cfg.normalized_dims()))
     student = AdmitDiffPolicy.student_from_teacher(teacher)
     target = AdmitDiffPolicy.student_from_teacher(teacher).requires_grad_(False)
     teacher.requires_grad_(False)

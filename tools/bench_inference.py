@@ -3,7 +3,8 @@
     python tools/bench_inference.py [--repeats 20] [--threads 1] [--teacher-steps 100] [--down-dims 256,512,1024]
 
 Paper-size networks by default (DP U-Net 256/512/1024, ResNet-18 per camera); ``--down-dims 64,128,256``
-measures the ``full`` preset's CPU-sized U-Net. Random weights (latency does not depend on them). Two observation modes: low-dim (proprioception + wrench + object state) and vision
+measures the ``full`` preset's CPU-sized U-Net. Random weights (latency does not depend on them). Two
+observation modes: low-dim (proprioception + wrench + object state) and vision
 (2 cameras, 96x96 uint8). Three samplers: the EDM teacher (Heun, ``--teacher-steps`` steps = 2N-1 network
 evaluations), the CTM student (1 evaluation) and DP (DDPM, 100 evaluations).
 
@@ -22,16 +23,8 @@ import time
 
 import torch
 
-from admitdiff import keys
+from admitdiff.models.normalizer import unit_stats
 from admitdiff.models import AdmitDiffPolicy, DDPMConfig, EDMConfig, PolicyConfig, UNetConfig
-
-
-def _stats(cfg: PolicyConfig) -> dict[str, torch.Tensor]:
-    out = {}
-    for k in cfg.normalized_dims():
-        d = keys.ACTION_DIM if k == keys.ACTION else cfg.obs_spec()[k][0]
-        out[f"{k}.min"], out[f"{k}.max"] = -torch.ones(d), torch.ones(d)
-    return out
 
 
 def _obs(cfg: PolicyConfig) -> dict[str, torch.Tensor]:
@@ -84,7 +77,7 @@ def main() -> None:
             cfg = PolicyConfig(**modes[mode], **kw, edm=EDMConfig(num_steps=args.teacher_steps), ddpm=DDPMConfig(),
                                unet=unet)
             policy = AdmitDiffPolicy(cfg).eval()
-            policy.set_stats(_stats(cfg))
+            policy.set_stats(unit_stats(cfg.normalized_dims()))
             policy = policy.to(device)
             obs = {k: v.to(device) for k, v in _obs(cfg).items()}
             reps = args.teacher_repeats if name in ("teacher", "dp") else args.repeats

@@ -18,15 +18,8 @@ import time
 import torch
 
 from admitdiff import keys
+from admitdiff.models.normalizer import unit_stats
 from admitdiff.models import AdmitDiffPolicy, PolicyConfig
-
-
-def _stats(cfg: PolicyConfig) -> dict[str, torch.Tensor]:
-    out = {}
-    for k in cfg.normalized_dims():
-        d = keys.ACTION_DIM if k == keys.ACTION else cfg.obs_spec()[k][0]
-        out[f"{k}.min"], out[f"{k}.max"] = -torch.ones(d), torch.ones(d)
-    return out
 
 
 def _batch(cfg: PolicyConfig, b: int, device: torch.device) -> dict[str, torch.Tensor]:
@@ -57,7 +50,7 @@ def main() -> None:
             kw = dict(method="dp") if name == "dp" else dict(method="admitdiff", sampler="teacher")
             cfg = PolicyConfig(**modes[mode], **kw)
             policy = AdmitDiffPolicy(cfg).to(device)
-            policy.set_stats(_stats(cfg))
+            policy.set_stats(unit_stats(cfg.normalized_dims()))
             if name == "student":
                 teacher = policy.eval().requires_grad_(False)
                 policy = AdmitDiffPolicy.student_from_teacher(teacher)

@@ -22,6 +22,15 @@ import torch
 from torch import Tensor, nn
 
 
+def unit_stats(dims: Mapping[str, int]) -> dict[str, Tensor]:
+    """Stats of range [-1, 1] for each key (``dims``: key -> dim, e.g. ``PolicyConfig.normalized_dims()``):
+    the normalizer is then the identity. For benchmarks and tests with synthetic data."""
+    out: dict[str, Tensor] = {}
+    for k, d in dims.items():
+        out[f"{k}.min"], out[f"{k}.max"] = -torch.ones(int(d)), torch.ones(int(d))
+    return out
+
+
 class _Range(nn.Module):
     def __init__(self, dim: int) -> None:
         super().__init__()
