@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     tp.set_defaults(func=_cmd_teleop)
 
     dm = sub.add_parser("demo", help="the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
-    dm.add_argument("--preset", choices=["demo", "smoke", "full"], default="demo",
+    dm.add_argument("--preset", choices=["demo", "smoke", "study", "full"], default="demo",
                     help="demo: ~20 min on 2 CPU cores; smoke: a minute (tests); full: the paper's 50 demos / 20 trials")
     dm.add_argument("--task", default="drawer")
     dm.add_argument("--trials", type=int, default=None, help="evaluation episodes per method (preset default)")

@@ -75,13 +75,20 @@ class Preset:
 PRESETS = {
     # sized to ~20 min on a quiet 2-core CPU (per-stage timings are printed and written to the report)
     # (measured: docs/results.md). Every method gets the same budget: 2000 steps for each teacher and DP, 400
-    # distillation steps for each student, lr 1e-3 (small networks, short cosine schedule). 400 CTM steps do
-    # not take the one-step jump far from its initialization (the teacher's sigma_max denoiser: ~15 mm
-    # step-to-step jitter on the training windows), so both students (CP and AdmitDiff) sample with a two-step
-    # chain sigma_max -> 0.5 -> sigma_min (4 mm); the full preset keeps the paper's single step.
+    # distillation steps for each student, lr 1e-3 (small networks, short cosine schedule). In 400 CTM steps
+    # the one-step jump gets from the teacher's sigma_max denoiser (14.7 mm mean position error on the
+    # training windows) to 9.2 mm; a two-step chain sigma_max -> 0.5 -> sigma_min reaches 6.3 mm (the
+    # 100-step teacher: 6.5 mm), and succeeds more often in closed loop (drawer, n = 10: AdmitDiff 10/10 vs
+    # 8/10, CP 10/10 vs 9/10), so both students (CP and AdmitDiff) sample with the two-step chain here;
+    # the full preset keeps the paper's single step.
     "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
                           "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
+    # the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget,
+    # the paper's protocol of 50 demonstrations and 20 trials per method
+    "study": Preset("study", episodes=50, trials=20, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
+                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
+                           "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
     "smoke": Preset("smoke", episodes=2, trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
                     lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,

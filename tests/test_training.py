@@ -19,7 +19,7 @@ import yaml
 from torch.utils.data import DataLoader, Dataset
 
 from admitdiff import keys
-from admitdiff.models import CTMConfig, UNetConfig
+from admitdiff.models import UNetConfig, edm
 from admitdiff.training.datamodule import WindowDataModule, split_episodes
 from admitdiff.training.export import check_compatible, export_policy, load_policy, read_export_config
 from admitdiff.training.modules import DDPMModule, OptimConfig, StudentModule, TeacherModule, load_teacher
@@ -125,6 +125,20 @@ def _sampled_mse(policy, batch) -> float:
     return float(((pred - gt) ** 2 * m).sum() / (m.sum() * d))
 
 
+def _paper_dsm_loss(policy, batch) -> float:
+    """The paper's L_DSM read literally: pseudo-Huber rho(A_0, D(A_0 + sigma n; sigma)), sigma log-normal,
+    no lambda(sigma) weighting; fixed noise and sigmas. D is the teacher's denoiser or the student's g(., t, t)."""
+    c = policy.config
+    policy.eval()
+    with torch.no_grad():
+        cond = policy.net.encoder(policy.prepare_obs(batch))
+        x0 = policy.prepare_actions(batch[keys.ACTION])
+        den = policy.denoise if c.sampler == "teacher" else (lambda x, sig, cd: policy.g(x, sig, sig, cd))
+        per = edm.edm_training_loss(den, x0, cond, c.head_slices, c.edm.sigma_data, c.edm.p_mean, c.edm.p_std,
+                                    c.edm.huber_c, "none", None, torch.Generator().manual_seed(0))
+    return float(sum(v.mean() for v in per.values()))
+
+
 def _loss(module, batch, key="loss") -> float:
     module.eval()
     with torch.no_grad():
@@ -137,45 +151,51 @@ def overfit_teacher(datamodule, tmp_path_factory):
     batch = _fixed_windows(datamodule)
     module = TeacherModule(tiny_config(sampler="teacher"), optim=OptimConfig(lr=3e-3, warmup_steps=10))
     module.fit_stats(datamodule.stats)
-    before = (_loss(module, batch), _high_noise_denoising_mse(module.online, batch), _sampled_mse(module.online, batch))
-    trainer(250).fit(module, train_dataloaders=fixed_loader(batch, 250))
-    after = (_loss(module, batch), _high_noise_denoising_mse(module.online, batch), _sampled_mse(module.online, batch))
+    before = (_loss(module, batch), _high_noise_denoising_mse(module.online, batch), _sampled_mse(module.online, batch),
+              _paper_dsm_loss(module.online, batch))
+    trainer(1000).fit(module, train_dataloaders=fixed_loader(batch, 1000))
+    after = (_loss(module, batch), _high_noise_denoising_mse(module.online, batch), _sampled_mse(module.online, batch),
+             _paper_dsm_loss(module.online, batch))
     export = module.export(tmp_path_factory.mktemp("teacher") / "export")
     return module, batch, before, after, export
 
 
 def test_teacher_overfits_a_tiny_fixed_set(overfit_teacher):
-    module, batch, (loss0, mse0, s0), (loss1, mse1, s1), _ = overfit_teacher
-    print(f"teacher loss {loss0:.3f} -> {loss1:.3f}, high-noise MSE {mse0:.4f} -> {mse1:.4f}, sampled {s0:.4f} -> {s1:.4f}")
-    # A few hundred steps do not cut the full (lambda-weighted) L_DSM 10x: below sigma ~ 0.5 the target of
-    # the network is the noise itself, scaled by 1/sigma, which it learns over thousands of steps (the DDPM
-    # test below does reach 10x). What it learns first is the high-noise regression obs -> chunk; the
-    # lambda(sigma) weighting de-emphasizes that part (measured: 5x here, 2.3x on the full loss).
-    assert mse1 < mse0 / 4
-    assert loss1 < loss0 / 2
+    module, batch, (loss0, mse0, s0, p0), (loss1, mse1, s1, p1), _ = overfit_teacher
+    print(f"teacher loss {loss0:.3f} -> {loss1:.3f}, high-noise MSE {mse0:.4f} -> {mse1:.4f}, sampled {s0:.4f} -> "
+          f"{s1:.4f}, paper L_DSM {p0:.4f} -> {p1:.4f}")
+    # The issue's criterion on the training objective (lambda(sigma)-weighted pseudo-Huber L_DSM, fixed noise
+    # and sigmas): measured 11.6x in 1000 steps (6.7x in 600, 2.3x in 250: below sigma ~ 0.5 the network's
+    # target is the noise scaled by 1/sigma, which it learns last). The obs -> chunk regression at high noise
+    # falls 34x; the paper's unweighted L_DSM (a norm, not a square) 9x.
+    assert loss1 < loss0 / 10
+    assert mse1 < mse0 / 10
+    assert p1 < p0 / 5
 
 
 def test_student_overfits_a_tiny_fixed_set(overfit_teacher, datamodule):
     _, batch, _, _, export = overfit_teacher
     batch = batch[: len(batch) // 4]   # 4 windows x 4: the student step costs ~4 network passes
     torch.manual_seed(0)
-    module = StudentModule(str(export), ctm=CTMConfig(num_bins=20), optim=OptimConfig(lr=3e-3, warmup_steps=10))
+    module = StudentModule(str(export), optim=OptimConfig(lr=3e-3, warmup_steps=10))
     module.fit_stats(datamodule.stats)
     w0 = module.student.net.unet.s_embed[-1].weight.detach().clone()         # zero at initialization
-    before = (_loss(module, batch, "ctm"), _loss(module, batch), _sampled_mse(module.online, batch))
+    before = (_loss(module, batch, "ctm"), _loss(module, batch), _sampled_mse(module.online, batch),
+              _loss(module, batch, "dsm"))
     trainer(100).fit(module, train_dataloaders=fixed_loader(batch, 100))
-    after = (_loss(module, batch, "ctm"), _loss(module, batch), _sampled_mse(module.online, batch))
+    after = (_loss(module, batch, "ctm"), _loss(module, batch), _sampled_mse(module.online, batch),
+             _loss(module, batch, "dsm"))
     print(f"student L_CTM {before[0]:.3f} -> {after[0]:.3f}, L_cons {before[1]:.3f} -> {after[1]:.3f}, "
-          f"one-step sampled MSE {before[2]:.4f} -> {after[2]:.4f}")
-    # Initialized from the teacher, the one-step jump from sigma_max is the teacher's Euler step, i.e. its
-    # high-noise regression, which already hits the memorized chunks. L_cons is dominated by its DSM part,
-    # the teacher's (slow) small-sigma plateau, and L_CTM chases a moving target network, so neither drops
-    # 10x here; the test checks that distillation trains (the zero-initialized stop-time layer moves, the
-    # target network follows) and that one-step samples stay on the chunks (data variance ~0.4).
+          f"one-step sampled MSE {before[2]:.4f} -> {after[2]:.4f}, L_DSM {before[3]:.4f} -> {after[3]:.4f}")
+    # Initialized from the teacher, the one-step jump from sigma_max is the teacher's Euler step: its
+    # high-noise regression, the posterior mean. Distillation must move the long jump towards the teacher's
+    # ODE solution: the one-step samples improve (measured 0.0134 -> 0.0063 in 100 steps). L_cons itself
+    # does not fall 10x: L_CTM chases a moving target network (0.45 -> 0.40) and the unweighted L_DSM of the
+    # already-memorized windows is at its floor (0.65 -> 0.75).
     assert float(module.student.net.unet.s_embed[-1].weight.abs().max()) > 0 and float(w0.abs().max()) == 0
     assert not torch.equal(module.student_target.net.unet.s_embed[-1].weight, w0)
-    assert after[1] < before[1] * 1.05
-    assert after[2] < 0.1   # (0.075 measured with the lambda(sigma)-weighted teacher; data variance ~0.4)
+    assert after[0] < before[0]
+    assert after[2] < before[2] / 1.5
 
 
 def test_ddpm_overfits_a_tiny_fixed_set(datamodule):

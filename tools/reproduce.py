@@ -1,7 +1,7 @@
 """Reproduce the paper's study in simulation: 5 tasks x 4 methods x 20 trials, then the report.
 
     python tools/reproduce.py [--tasks insertion door drawer wipe draw] [--vision] [--out runs/study]
-                              [--preset full] [--results-md docs/results.md]
+                              [--preset study|full] [--results-md docs/results.md]
 
 Low-dimensional observations by default (CPU-sized); ``--vision`` trains on the task's cameras instead.
 Resumable: every finished cell (store, training run, evaluation) is skipped on a rerun, so an interrupted
@@ -25,7 +25,8 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("--tasks", nargs="+", default=list(keys.TASKS), choices=list(keys.TASKS))
-    ap.add_argument("--preset", default="full", choices=sorted(PRESETS))
+    ap.add_argument("--preset", default="study", choices=sorted(PRESETS),
+                    help="study: CPU-sized (the default, what docs/results.md reports); full: larger networks")
     ap.add_argument("--vision", action="store_true", help="train on camera images instead of object state")
     ap.add_argument("--out", default="runs/study")
     ap.add_argument("--results-md", default="docs/results.md")

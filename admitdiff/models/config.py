@@ -153,10 +153,13 @@ class EDMConfig:
 class CTMConfig:
     """Consistency Trajectory Model distillation (Kim et al. 2023) as in Consistency Policy (Prasad et al. 2024)."""
 
-    num_bins: int = 80                  # discretized Karras schedule the times s <= u < v are drawn from
-    ode_steps_max: int = 1              # at most this many teacher Heun steps from v to u
+    num_bins: int = 18                  # discretized Karras schedule the times s <= u < v are drawn from
+    ode_steps_max: int = 4              # at most this many teacher Heun steps from v to u
     k_ctm: float = 1.0                  # L_cons = k0 L_CTM + k1 L_DSM
     k_dsm: float = 1.0
+    # weighting inside the student's L_DSM: "none" (the paper's L_DSM, same scale as L_CTM) or "edm"
+    # (lambda(sigma), as the teacher): lambda(sigma) makes L_DSM ~10x L_CTM and stalls the long jumps
+    dsm_weighting: Literal["edm", "none"] = "none"
     target_decay: float = 0.95          # EMA decay of the CTM target network (0 = stop-grad copy of the student)
     sample_sigmas: tuple[float, ...] = ()  # intermediate sigmas for multi-step (chained) sampling, descending
     gamma: float = 0.0                  # CTM gamma-sampling: 0 deterministic jumps, 1 = jump to 0 and re-noise
@@ -171,6 +174,7 @@ class CTMConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"ctm.{name} must be a finite number >= 0, got {v!r}")
+        _check_choice("ctm.dsm_weighting", self.dsm_weighting, ("edm", "none"))
         if self.k_ctm == 0 and self.k_dsm == 0:
             raise ValueError("ctm.k_ctm and ctm.k_dsm are both 0: the student would train nothing")
         if not 0.0 <= self.target_decay < 1.0:

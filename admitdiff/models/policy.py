@@ -192,7 +192,7 @@ class AdmitDiffPolicy(nn.Module):
             x0=x0, grid=grid, ode_steps_max=c.ctm.ode_steps_max, head_slices=c.head_slices, huber_c=e.huber_c,
             mask=mask, generator=generator)
         dsm = edm_lib.edm_training_loss(lambda x, sig, cd: self.g(x, sig, sig, cd), x0, cond, c.head_slices,
-                                        e.sigma_data, e.p_mean, e.p_std, e.huber_c, e.loss_weighting, mask, generator)
+                                        e.sigma_data, e.p_mean, e.p_std, e.huber_c, c.ctm.dsm_weighting, mask, generator)
         out_ctm = _summarize(ctm, c.head_loss_weights)
         out_dsm = _summarize(dsm, c.head_loss_weights)
         out = {"loss": c.ctm.k_ctm * out_ctm["loss"] + c.ctm.k_dsm * out_dsm["loss"],
