@@ -147,7 +147,8 @@ def _results_complete(path: Path, trials: int) -> bool:
 
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
               log=print) -> dict:
-    """Run (or resume) the study; returns {"report": path, "timings": {...}, "summaries": {...}}."""
+    """Run (or resume) the study; returns {"report": path, "timings": this run's stage seconds, "all_timings":
+    every run's (also in ``<root>/timings.json``), "summaries": {...}}."""
     from admitdiff.data import EpisodeStore
     from admitdiff.demos.collect import CollectConfig, collect
     from admitdiff.evaluation.report import build_report
@@ -157,6 +158,17 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     root = Path(root)
     results = Path(results) if results else root / "results"
     timings: dict[str, float] = {}
+    # stage wall times of every run of this study (a resumed run keeps what the earlier ones measured)
+    timings_path = root / "timings.json"
+    all_timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
+
+    def record(stage: str, seconds: float) -> None:
+        timings[stage] = all_timings[stage] = round(seconds, 1)
+        root.mkdir(parents=True, exist_ok=True)
+        tmp = timings_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(all_timings, indent=1))
+        tmp.replace(timings_path)
+
     summaries: dict[str, dict] = {}
     for task in tasks:
         if task not in keys.TASKS:
@@ -168,7 +180,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
             log(f"[{task}] collecting {preset.episodes} demonstrations ({preset.workers} workers)")
             s = collect(CollectConfig(task=task, episodes=preset.episodes, out=str(store), workers=preset.workers))
             log(f"[{task}] demonstrations: {s['successes']}/{s['collected']} succeeded in {s.get('wall_s', 0)} s")
-        timings[f"{task}/collect"] = round(time.perf_counter() - t0, 1)
+            record(f"{task}/collect", time.perf_counter() - t0)
         runs_root = root / "runs" / task
         for run in TRAININGS:
             run_dir = runs_root / run
@@ -177,7 +189,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
             log(f"[{task}] training {run} ({preset.steps[run]} steps)")
             t0 = time.perf_counter()
             cli_main(train_overrides(task, run, preset, store, run_dir, runs_root))
-            timings[f"{task}/train/{run}"] = round(time.perf_counter() - t0, 1)
+            record(f"{task}/train/{run}", time.perf_counter() - t0)
         for method, (run, mode) in EVALS.items():
             out = results / f"{task}_{method}"
             if not _results_complete(out, preset.trials):
@@ -185,7 +197,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
                 t0 = time.perf_counter()
                 evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
                          out=out, video=True)
-                timings[f"{task}/eval/{method}"] = round(time.perf_counter() - t0, 1)
+                record(f"{task}/eval/{method}", time.perf_counter() - t0)
             summaries[f"{task}/{method}"] = json.loads((out / "summary.json").read_text())
     report = build_report([results], results / "report")
-    return {"report": str(report), "timings": timings, "summaries": summaries}
+    return {"report": str(report), "timings": timings, "all_timings": all_timings, "summaries": summaries}

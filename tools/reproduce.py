@@ -35,17 +35,18 @@ def main() -> None:
     t0 = time.perf_counter()
     res = run_study(args.tasks, preset, root=args.out)
     wall = time.perf_counter() - t0
+    total = sum(res["all_timings"].values())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     report = Path(res["report"]).read_text()
     md = [
         "# admitdiff: reproduced results (simulation)", "",
         f"Produced by `python tools/reproduce.py --preset {args.preset}{' --vision' if args.vision else ''} "
-        f"--tasks {' '.join(args.tasks)}` at commit `{commit}`; wall time {wall / 60:.1f} min (this run's "
-        "stages only; resumed stages are not re-timed).", "",
+        f"--tasks {' '.join(args.tasks)}` at commit `{commit}`; the stages took {total / 60:.1f} min in all "
+        f"(summed over every run of this study folder, `timings.json`; this invocation: {wall / 60:.1f} min).", "",
         "Seeds: demonstrations use world seeds 0..episodes-1 per task; evaluation worlds are drawn from seed 0 "
         "(every world seed >= 1,000,000, see each run's meta.json).", "",
         "Preset:", "", "```json", json.dumps(dataclasses.asdict(preset), indent=2), "```", "",
-        "Stage timings (s):", "", "```json", json.dumps(res["timings"], indent=2), "```", "",
+        "Stage timings (s):", "", "```json", json.dumps(res["all_timings"], indent=2), "```", "",
         f"Report folder (plots, videos): `{Path(res['report']).parent}`", "",
         report,
     ]

@@ -21,7 +21,8 @@ Distillation loss L_cons = k0 L_CTM + k1 L_DSM (paper Eq. L_cons):
   cuts the student out of L_CTM entirely; the tests check this gradient is nonzero.
 * L_DSM (CTM Eq. 9): EDM denoising loss of the student's g at s = t, g_phi(A_t, t, t) ~ A_0; this trains
   the infinitesimal jump (the local ODE direction) without pulling the long jumps towards the posterior
-  mean (Consistency Policy's code uses G(A_t, t, sigma_min) instead).
+  mean (Consistency Policy's code uses G(A_t, t, sigma_min) instead). Unweighted by default
+  (``ctm.dsm_weighting``): with EDM's lambda(sigma) it is ~10x L_CTM and the long jumps stop learning.
 Both use the paper's pseudo-Huber metric per head (``edm.head_losses``); L_CTM is unweighted.
 """
 
