@@ -109,6 +109,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from admitdiff.pipeline import PRESETS  # light: imports only admitdiff.keys at module level
+
     p = argparse.ArgumentParser(prog="admitdiff", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     for name in LIGHTNING_COMMANDS:  # listed for --help; handled by LightningCLI in main()
@@ -174,8 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.set_defaults(func=_cmd_teleop)
 
     dm = sub.add_parser("demo", help="the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
-    dm.add_argument("--preset", choices=["demo", "smoke", "study", "full"], default="demo",
-                    help="demo: ~20 min on 2 CPU cores; smoke: a minute (tests); full: the paper's 50 demos / 20 trials")
+    dm.add_argument("--preset", choices=sorted(PRESETS), default="demo",
+                    help="demo: ~20 min on 2 CPU cores; smoke: a minute (tests); study: 50 demos / 20 trials "
+                         "(tools/reproduce.py); full: larger networks, longer training")
     dm.add_argument("--task", default="drawer")
     dm.add_argument("--trials", type=int, default=None, help="evaluation episodes per method (preset default)")
     dm.add_argument("--workers", type=int, default=None)

@@ -16,6 +16,7 @@ Methods (the paper's Table II rows):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -84,17 +85,16 @@ PRESETS = {
     "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
                           "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
-    # the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget,
-    # the paper's protocol of 50 demonstrations and 20 trials per method
-    "study": Preset("study", episodes=50, trials=20, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
-                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
-                           "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
     "smoke": Preset("smoke", episodes=2, trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
                     lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,
                            "cp_student": 2}),
     "full": Preset("full"),
 }
+# the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget, the
+# paper's protocol of 50 demonstrations and 20 trials per method
+PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=50, trials=20,
+                                       steps=dict(PRESETS["demo"].steps))
 
 
 def _obs_keys(force: bool, low_dim: bool, cameras: list[str]) -> list[str]:
