@@ -145,10 +145,20 @@ def _results_complete(path: Path, trials: int) -> bool:
     return s.is_file() and json.loads(s.read_text()).get("trials", 0) >= trials
 
 
+STAGES = ("collect", "train", "eval")
+
+
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
-              log=print) -> dict:
+              log=print, stages: tuple[str, ...] = STAGES) -> dict:
     """Run (or resume) the study; returns {"report": path, "timings": this run's stage seconds, "all_timings":
-    every run's (also in ``<root>/timings.json``), "summaries": {...}}."""
+    every run's (also in ``<root>/timings.json``), "summaries": {...}}.
+
+    ``stages`` (a subset of :data:`STAGES`) runs only those stages, e.g. ("collect", "train") to train now and
+    evaluate later (a later stage needs the earlier ones' outputs on disk). The report covers whatever
+    results exist."""
+    bad = sorted(set(stages) - set(STAGES))
+    if bad or not stages:
+        raise ValueError(f"stages must be a non-empty subset of {list(STAGES)}, got {list(stages)}")
     from admitdiff.data import EpisodeStore
     from admitdiff.demos.collect import CollectConfig, collect
     from admitdiff.evaluation.report import build_report
@@ -176,7 +186,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         store = root / "data" / task
         t0 = time.perf_counter()
         have = EpisodeStore.open(store).num_episodes if (store / "manifest.json").exists() else 0
-        if have < preset.episodes:
+        if have < preset.episodes and "collect" in stages:
             log(f"[{task}] collecting {preset.episodes} demonstrations ({preset.workers} workers)")
             s = collect(CollectConfig(task=task, episodes=preset.episodes, out=str(store), workers=preset.workers))
             log(f"[{task}] demonstrations: {s['successes']}/{s['collected']} succeeded in {s.get('wall_s', 0)} s")
@@ -184,7 +194,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         runs_root = root / "runs" / task
         for run in TRAININGS:
             run_dir = runs_root / run
-            if (run_dir / "export" / "config.json").is_file():
+            if (run_dir / "export" / "config.json").is_file() or "train" not in stages:
                 continue
             log(f"[{task}] training {run} ({preset.steps[run]} steps)")
             t0 = time.perf_counter()
@@ -192,12 +202,13 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
             record(f"{task}/train/{run}", time.perf_counter() - t0)
         for method, (run, mode) in EVALS.items():
             out = results / f"{task}_{method}"
-            if not _results_complete(out, preset.trials):
+            if not _results_complete(out, preset.trials) and "eval" in stages:
                 log(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)")
                 t0 = time.perf_counter()
                 evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
                          out=out, video=True)
                 record(f"{task}/eval/{method}", time.perf_counter() - t0)
-            summaries[f"{task}/{method}"] = json.loads((out / "summary.json").read_text())
+            if (out / "summary.json").is_file():
+                summaries[f"{task}/{method}"] = json.loads((out / "summary.json").read_text())
     report = build_report([results], results / "report")
     return {"report": str(report), "timings": timings, "all_timings": all_timings, "summaries": summaries}

@@ -212,6 +212,25 @@ def test_config_json_round_trip_and_derived_layout():
     assert PolicyConfig(force_obs="force").lowdim_dims[keys.WRENCH] == 3
 
 
+def test_force_observation_is_clamped_to_the_training_range():
+    """A contact force beyond any in the data reads as the data's extreme (stats [-2, 3] N here): the
+    normalized wrench is clamped to [-1, 1]; the other observations are not; None switches it off."""
+    p = make_policy()
+    obs = obs_window(p.config, 2)
+    obs[keys.WRENCH] = torch.tensor([150.0, -80.0, 3.0, 0.5, -2.0, 9.0]).expand(2, 2, 6).clone()  # N, N m
+    obs[keys.EE_POS] = torch.full((2, 2, 3), 8.0)  # also outside its range: not clamped
+    x = p.prepare_obs(obs)
+    assert torch.equal(x[keys.WRENCH][0, 0], torch.tensor([1.0, -1.0, 1.0, 0.0, -1.0, 1.0]))
+    assert float(x[keys.EE_POS].max()) == pytest.approx((8.0 - 0.5) / 2.5)
+    at_max = dict(obs, **{keys.WRENCH: obs[keys.WRENCH].clamp(-2.0, 3.0)})
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    torch.testing.assert_close(p.predict_chunk(obs, g()), p.predict_chunk(at_max, g()), atol=0, rtol=0)
+    off = make_policy(force_obs_clip=None)
+    assert float(off.prepare_obs(obs)[keys.WRENCH].max()) == pytest.approx((150.0 - 0.5) / 2.5)
+    with pytest.raises(ValueError, match="force_obs_clip must be a positive finite number, got 0"):
+        PolicyConfig(force_obs_clip=0)
+
+
 # ---- policy facade ---------------------------------------------------------------------------------------
 @pytest.mark.parametrize("method,sampler", [("admitdiff", "teacher"), ("admitdiff", "student"), ("dp", "ddpm"),
                                             ("cp", "student")])

@@ -24,7 +24,7 @@ from pathlib import Path
 
 def main() -> None:
     from admitdiff import keys
-    from admitdiff.pipeline import PRESETS, run_study
+    from admitdiff.pipeline import PRESETS, STAGES, run_study
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("--tasks", nargs="+", default=list(keys.TASKS), choices=list(keys.TASKS))
@@ -33,10 +33,12 @@ def main() -> None:
     ap.add_argument("--vision", action="store_true", help="train on camera images instead of object state")
     ap.add_argument("--out", default="runs/study")
     ap.add_argument("--results-md", default="docs/results.md")
+    ap.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),
+                    help="run only these stages (e.g. collect train now, eval later); finished cells are skipped")
     args = ap.parse_args()
     preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision)
     t0 = time.perf_counter()
-    res = run_study(args.tasks, preset, root=args.out)
+    res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages))
     wall = time.perf_counter() - t0
     total = sum(res["all_timings"].values())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()

@@ -214,6 +214,10 @@ class PolicyConfig:
     task: TaskName | None = None
     cameras: tuple[CameraName, ...] = ("global", "palm")          # () = low-dimensional mode
     force_obs: Literal["auto", "wrench", "force", "none"] = "auto"  # auto: wrench (admitdiff) / none (dp, cp)
+    # clamp the NORMALIZED force observation to [-c, c] (1.0 = the demonstrations' min / max; None = off): a
+    # contact force beyond any in the data reads as the largest one seen, instead of an input far outside the
+    # training support (docs/architecture.md, "Force observation range")
+    force_obs_clip: float | None = 1.0
     object_state_dim: int = 0                                      # > 0 adds keys.OBJECT_STATE to the obs
     obs_horizon: int = 2
     pred_horizon: int = 16
@@ -256,6 +260,9 @@ class PolicyConfig:
         if self.method != "admitdiff" and self.force_obs != "none":
             raise ValueError(f"force_obs={self.force_obs!r}: the baselines ({self.method}) observe no force; "
                              "use 'none' or 'auto'")
+        if self.force_obs_clip is not None:
+            _check_pos_float("force_obs_clip", self.force_obs_clip)
+            self.force_obs_clip = float(self.force_obs_clip)
         if isinstance(self.object_state_dim, bool) or not isinstance(self.object_state_dim, int) \
                 or self.object_state_dim < 0:
             raise ValueError(f"object_state_dim must be an int >= 0, got {self.object_state_dim!r}")

@@ -98,7 +98,10 @@ class AdmitDiffPolicy(nn.Module):
             if x.dim() != 3 or x.shape[1] != self.config.obs_horizon or x.shape[2] != full:
                 raise ValueError(f"observation {key!r}: expected shape (B, To={self.config.obs_horizon}, {full}), "
                                  f"got {tuple(x.shape)}")
-            out[key] = self.normalizer.normalize(key, x[..., :d].to(self._dtype))
+            x = self.normalizer.normalize(key, x[..., :d].to(self._dtype))
+            if key == keys.WRENCH and self.config.force_obs_clip is not None:
+                x = x.clamp(-self.config.force_obs_clip, self.config.force_obs_clip)  # training support
+            out[key] = x
         for key in self.config.camera_keys:
             out[key] = _get(obs, key, self.config)
         return self.net.encoder.crop(out, generator)
