@@ -193,6 +193,8 @@ def test_force_limit_stops_motion_into_contact():
         x.append(float(p_cmd[0, 0]))
         assert info["force_limited"].tolist() == [True, False]
     assert np.all(np.diff(z) >= -1e-15)
+    # it backs off at exactly (|F| - limit) / B = 10 N / 900 N s/m (the law alone would push down)
+    assert z[-1] - z[0] == pytest.approx(300 * DT * (40.0 - 30.0) / b, rel=1e-9)
     assert x[-1] > x[0] + 0.01
     assert float(c.p[1, 2]) < 0.2 - 0.005
 
@@ -213,9 +215,34 @@ def test_force_limit_random_directions_never_increase_force():
         along = ((p_new - p) * f_hat).sum(-1)
         over = force.norm(dim=-1) > 50.0
         assert torch.equal(limited, over) and int(over.sum()) > 20
-        assert float(along[over].min()) >= -1e-15
+        rate = ((force.norm(dim=-1) - 50.0) / b).clamp_min(0)  # back-off (m/s), B the same on every axis
+        assert float((along - rate * DT)[over].min()) >= -1e-15
         free, *_ = admittance_step(p, v, force, force_d, p_d, _zeros(B), _zeros(B), coef._replace(force_limit=None))
         torch.testing.assert_close(p_new[~over], free[~over], atol=0, rtol=0)
+
+
+def test_force_limit_holds_a_slanted_contact_at_the_limit():
+    """A contact whose force is not normal to the surface (here 45 deg, as friction or a hinged handle
+    makes it): p_d drives 9 cm into the surface. Removing only the motion along -F (this controller's
+    earlier rule) lets the command slide in along the surface: the force reached 470 N here, the same as with
+    no limit at all; the back-off settles it at the limit."""
+    m, b, k = PAPER_GAINS["door"]
+    limit, k_env = 30.0, 20000.0  # N, N/m
+    cfg = AdmittanceConfig(m, b, k, force_limit_n=limit, max_deviation_m=None, max_speed_m_s=None)
+    d = torch.tensor([2 ** -0.5, 0.0, 2 ** -0.5], dtype=F64)  # direction of F (world)
+
+    def contact(p, v, i):  # surface z = 0 below the hand; F BY the surface ON the hand
+        return k_env * (-p[:, 2:3]).clamp_min(0.0) * d
+
+    T = 2000  # 4 s
+    z_d = (0.01 - 0.05 * torch.arange(T, dtype=F64) * DT).clamp_min(-0.09)
+    p_d = torch.stack([torch.zeros(T, dtype=F64), torch.zeros(T, dtype=F64), z_d], -1)[None]  # (1, T, 3)
+    p, _, F, info = rollout(cfg, p_d[:, 0], p_d, _zeros(1, T), contact)
+    fn = F[0].norm(dim=-1)
+    assert bool(info["force_limited"][0, -500:].any())
+    assert float(fn[-500:].max()) < 1.05 * limit and float(fn[-500:].mean()) > 0.95 * limit
+    unlimited, *_ = rollout(cfg, p_d[:, 0], p_d, _zeros(1, T), contact, limits=False)
+    assert float(contact(unlimited[0, -1:], None, 0).norm()) > 4 * limit
 
 
 def test_speed_and_deviation_clamps():

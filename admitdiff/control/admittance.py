@@ -26,9 +26,15 @@ Safety limits (each ``None`` disables it; each one that acts sets a per-env bool
                        corrected so that step 5 lands on the sphere's surface.
     speed_clamped      NORM clamp ``|p_dot| <= max_speed_m_s`` (applied after the deviation correction, so a
                        jump of p_d is followed at most at max speed: speed wins over deviation).
-    force_limited      ``|F| > force_limit_n``: the component of p_dot along ``-F/|F|`` (into the contact,
-                       which would increase the force) is removed; motion along ``+F`` (backing off) and
-                       tangential motion are kept. Applied last, so it is never overridden.
+    force_limited      ``|F| > force_limit_n``: the command must BACK OFF along ``F_hat = F/|F|``. Its velocity
+                       along ``F_hat`` is raised to at least ``r = (|F| - force_limit_n) / b_F`` m/s, with
+                       ``b_F = F_hat^T B F_hat`` (N s/m, at least 1): the excess force is admitted through the
+                       damper alone (capped at ``max_speed_m_s``), so the force settles at the limit instead
+                       of above it. Tangential motion is kept. Merely removing the motion along ``-F_hat``
+                       is not enough: where F is not normal to the surface (friction, a hinged handle) the
+                       remaining "tangential" motion still presses in and the force creeps past the limit
+                       (the door task reached 4x its 50 N limit that way). Applied last, so it is never
+                       overridden: the back-off wins over the deviation and speed clamps.
 The limit arithmetic is branch-free clamp/multiply: differentiable, and an exact identity (zero correction,
 zero gradient) where a limit does not act. On CPU the controller also reads the batch maxima of |p - p_d|,
 |p_dot| and |F| once per step (one host sync) and skips the arithmetic of every limit that no env reaches,
@@ -215,6 +221,7 @@ class StepCoefficients(NamedTuple):
     max_speed: Optional[Tensor]       # m/s
     force_limit: Optional[Tensor]     # N
     limits_f: tuple[Optional[float], Optional[float], Optional[float]]
+    damping: Tensor   # B (N s/m), (3,) or (B, 3): the force limit's back-off rate
 
 
 def step_coefficients(mass: Tensor, damping: Tensor, stiffness: Tensor, dt: float,
@@ -228,7 +235,7 @@ def step_coefficients(mass: Tensor, damping: Tensor, stiffness: Tensor, dt: floa
     lim_f = tuple(None if x is None else float(x) for x in (max_deviation, max_speed, force_limit))
     return StepCoefficients(c_force, c_force * damping, c_force * stiffness, dt_t, 1.0 / dt_t,
                             torch.ones(3, 1, **kw), opt(max_deviation), opt(max_speed), opt(force_limit),
-                            lim_f)  # type: ignore[arg-type]
+                            lim_f, damping)  # type: ignore[arg-type]
 
 
 class NonFiniteError(ValueError):
@@ -309,8 +316,13 @@ def _apply_limits(p: Tensor, v_new: Tensor, force: Tensor, p_d: Tensor, coef: St
         fn = torch.linalg.vector_norm(force, dim=-1)  # (B,)
         force_flag = fn > lim
         f_hat = force * (force_flag / fn.clamp_min(1e-30)).unsqueeze(-1)  # unit F where limited, else 0
-        into = ((v_new * f_hat) @ coef.ones).clamp_max(0.0)  # (B, 1) < 0: against F, into the contact
-        v_new = v_new - into * f_hat
+        along = (v_new * f_hat) @ coef.ones  # (B, 1) m/s, > 0: backing off the contact
+        b_f = ((f_hat * f_hat * coef.damping) @ coef.ones).clamp_min(1.0)  # (B, 1) N s/m along F_hat
+        rate = ((fn.unsqueeze(-1) - lim) / b_f).clamp_min(0.0)  # (B, 1) m/s: excess force through the damper
+        if coef.max_speed is not None:
+            rate = rate.clamp_max(coef.max_speed)
+        # exactly 0 where not limited (f_hat = 0 there)
+        v_new = torch.addcmul(v_new, torch.maximum(along, rate) - along, f_hat)
     p_new = torch.addcmul(p, v_new, coef.dt)  # eq. 9, second line, with the new velocity (semi-implicit)
     return p_new, v_new, dev_flag, speed_flag, force_flag
 

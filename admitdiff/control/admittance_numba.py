@@ -58,10 +58,17 @@ def step(p, v, force, force_d, p_d, v_d, a_d, c_force, c_damp, c_stiff, dt, lim,
     if lim[2] < np.inf:
         fn = np.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])
         if fn > lim[2]:
-            into = (vn[0] * force[0] + vn[1] * force[1] + vn[2] * force[2]) / fn
-            if into < 0.0:  # moving against F: into the contact, which would raise the force
+            # back off along F_hat at >= (|F| - limit) / b_F, b_F = F_hat^T B F_hat (B = c_damp / c_force)
+            along = (vn[0] * force[0] + vn[1] * force[1] + vn[2] * force[2]) / fn
+            b_f = 0.0
+            for i in range(3):
+                b_f += (c_damp[i] / c_force[i]) * (force[i] / fn) ** 2
+            rate = (fn - lim[2]) / max(b_f, 1.0)
+            if rate > lim[1]:
+                rate = lim[1]
+            if along < rate:
                 for i in range(3):
-                    vn[i] -= into * force[i] / fn
+                    vn[i] += (rate - along) * force[i] / fn
             flags[2] += 1
     ok = True
     for i in range(3):

@@ -11,7 +11,7 @@ admittance:                    # AdmittanceConfig fields (paper: M_d = 10, B_d =
   stiffness: 5000.0            # N/m
   max_deviation_m: 0.03        # |p - p_d| clamp, m
   max_speed_m_s: 0.3           # commanded point speed clamp, m/s
-  force_limit_n: 50.0          # above |F| = 50 N no motion further into the contact
+  force_limit_n: 50.0          # N; above it the command backs off along F (control/admittance.py)
 randomization:
   door_x_m: [0.60, 0.64]                # visible: door front face x (closed), world (the push ends at EE x <= 0.67; the UR5e stretches out at ~0.71 here)
   door_y_m: [0.02, 0.08]                # visible: door centre y, world
