@@ -150,8 +150,8 @@ STAGES = ("collect", "train", "eval")
 
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
               log=print, stages: tuple[str, ...] = STAGES) -> dict:
-    """Run (or resume) the study; returns {"report": path, "timings": this run's stage seconds, "all_timings":
-    every run's (also in ``<root>/timings.json``), "summaries": {...}}.
+    """Run (or resume) the study; returns {"report": path, "results": folder of the cells, "timings": this
+    run's stage seconds, "all_timings": every run's (also in ``<root>/timings.json``), "summaries": {...}}.
 
     ``stages`` (a subset of :data:`STAGES`) runs only those stages, e.g. ("collect", "train") to train now and
     evaluate later (a later stage needs the earlier ones' outputs on disk). The report covers whatever
@@ -211,4 +211,5 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
             if (out / "summary.json").is_file():
                 summaries[f"{task}/{method}"] = json.loads((out / "summary.json").read_text())
     report = build_report([results], results / "report")
-    return {"report": str(report), "timings": timings, "all_timings": all_timings, "summaries": summaries}
+    return {"report": str(report), "results": str(results), "timings": timings, "all_timings": all_timings,
+            "summaries": summaries}

@@ -43,3 +43,25 @@ def test_report_builds_every_plot_and_flags_partial_results(tmp_path):
     assert "episodes.csv: missing" in text
     # AdmitDiff 4 N vs the baselines' mean of 9 and 8 N -> 1 - 4/8.5 = 52.9 % reduction: meets the 40 % goal
     assert "52.9%" in text and "meets the 40% goal" in text
+
+
+def test_report_markdown_copies_media_and_links_them_from_elsewhere(tmp_path):
+    """The text placed in another folder (reproduce.py's results file) links plots and copied videos there."""
+    import re
+
+    res = tmp_path / "results"
+    for method, force in (("dp", 9.0), ("admitdiff", 4.0)):
+        _run(res / f"drawer_{method}", "drawer", method, 10, 20, force)
+        for i in range(3):
+            (res / f"drawer_{method}" / "videos").mkdir(exist_ok=True)
+            (res / f"drawer_{method}" / "videos" / f"ep_{1000 + i}.mp4").write_bytes(b"\0" * 64)
+    from admitdiff.evaluation.report import report_markdown
+
+    doc = tmp_path / "docs"
+    media = doc / "media" / "study"
+    text = report_markdown([res], media, videos_per_cell=1, copy_videos=True, link_prefix="media/study/")
+    links = re.findall(r"\]\(([^)]+)\)", text)
+    assert len([v for v in links if v.endswith(".mp4")]) == 2  # one per cell
+    assert len([p for p in links if p.endswith(".png")]) == 2   # box plot, drawer tracking (no door run)
+    for link in links:
+        assert (doc / link).is_file(), link

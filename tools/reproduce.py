@@ -15,8 +15,6 @@ import argparse
 import dataclasses
 import json
 import os
-import re
-import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -24,6 +22,7 @@ from pathlib import Path
 
 def main() -> None:
     from admitdiff import keys
+    from admitdiff.evaluation.report import report_markdown
     from admitdiff.pipeline import PRESETS, STAGES, run_study
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
@@ -42,7 +41,11 @@ def main() -> None:
     wall = time.perf_counter() - t0
     total = sum(res["all_timings"].values())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    report = _with_media(Path(res["report"]), Path(args.results_md), preset.name)
+    # the plots and the first video of each cell, copied next to the results file, with links that work there
+    results_md = Path(args.results_md)
+    media = results_md.parent / "media" / preset.name
+    report = report_markdown([res["results"]], media, videos_per_cell=1, copy_videos=True,
+                             link_prefix=Path(os.path.relpath(media, results_md.parent)).as_posix() + "/")
     md = [
         "# admitdiff: reproduced results (simulation)", "",
         f"Produced by `python tools/reproduce.py --preset {args.preset}{' --vision' if args.vision else ''} "
@@ -57,32 +60,6 @@ def main() -> None:
     ]
     Path(args.results_md).write_text("\n".join(md))
     print(f"wrote {args.results_md}; report at {res['report']}")
-
-
-def _with_media(report_md: Path, results_md: Path, name: str) -> str:
-    """The report's text with its plots, and the first video of each (task, method) cell, copied next to
-    ``results_md`` (``media/<name>/``) and the links rewritten to them; other videos are left out."""
-    media = results_md.parent / "media" / name
-    (media / "videos").mkdir(parents=True, exist_ok=True)
-    rel = lambda p: os.path.relpath(p, results_md.parent)  # noqa: E731
-    seen: set[str] = set()
-    lines = []
-    for line in report_md.read_text().splitlines():
-        img = re.fullmatch(r"!\[(.*)\]\(([^)/]+\.png)\)", line)
-        vid = re.fullmatch(r"- (\w+) / (\w+): \[(.+\.mp4)\]\((.+)\)", line)
-        if img:
-            shutil.copy2(report_md.parent / img.group(2), media / img.group(2))
-            line = f"![{img.group(1)}]({rel(media / img.group(2))})"
-        elif vid:
-            task, method, fname, link = vid.groups()
-            if f"{task}/{method}" in seen:
-                continue
-            seen.add(f"{task}/{method}")
-            dst = media / "videos" / f"{task}_{method}_{fname}"
-            shutil.copy2((report_md.parent / link).resolve(), dst)
-            line = f"- {task} / {method}: [{fname}]({rel(dst)})"
-        lines.append(line)
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -216,7 +217,14 @@ def check_targets(cells) -> list[str]:
     return notes
 
 
-def build_report(run_dirs: list[str | Path], out_dir: str | Path) -> Path:
+def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_per_cell: int | None = None,
+                    copy_videos: bool = False, link_prefix: str = "") -> str:
+    """The report's Markdown text; its plots are written to ``out_dir``.
+
+    Links point into ``out_dir`` (relative to it), each preceded by ``link_prefix`` (the path from wherever the
+    text will live to ``out_dir``, e.g. ``"media/study/"``). ``copy_videos`` copies the linked videos into
+    ``out_dir/videos`` (so the folder is self-contained); ``videos_per_cell`` links at most that many videos
+    per (task, method)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs, problems = [], []
@@ -242,13 +250,21 @@ def build_report(run_dirs: list[str | Path], out_dir: str | Path) -> Path:
                         ("DoorOpening force over time", plot_door_force_over_time(cells, out))):
         md.append(f"## {title}")
         md.append("")
-        md.append(f"![{title}]({path.name})" if path else "_not available: no matching run with traces_")
+        md.append(f"![{title}]({link_prefix}{path.name})" if path else "_not available: no matching run with traces_")
         md.append("")
-    vids = [(r, v) for r in runs for v in r.videos()]
     md.append("## Rollout videos")
     md.append("")
-    md += [f"- {r.task} / {r.method}: [{v.name}]({os.path.relpath(v.resolve(), out.resolve())})" for r, v in vids] or \
-        ["_none recorded (run `admitdiff eval ... --video`)_"]
+    links = []
+    for r in runs:
+        for v in r.videos()[:videos_per_cell]:
+            if copy_videos:
+                dst = out / "videos" / f"{r.task}_{r.method}_{v.name}"
+                dst.parent.mkdir(exist_ok=True)
+                shutil.copy2(v, dst)
+                v = dst
+            links.append(f"- {r.task} / {r.method}: [{v.name}]({link_prefix}"
+                         f"{Path(os.path.relpath(v.resolve(), out.resolve())).as_posix()})")
+    md += links or ["_none recorded (run `admitdiff eval ... --video`)_"]
     md.append("")
     md.append("## Targets")
     md.append("")
@@ -259,6 +275,12 @@ def build_report(run_dirs: list[str | Path], out_dir: str | Path) -> Path:
         md.append("")
         md += [f"- {p}" for p in problems]
         md.append("")
-    path = out / "report.md"
-    atomic_write_bytes(path, "\n".join(md).encode())
+    return "\n".join(md)
+
+
+def build_report(run_dirs: list[str | Path], out_dir: str | Path) -> Path:
+    """Write ``out_dir/report.md`` (links relative to it) and its plots; returns the report's path."""
+    text = report_markdown(run_dirs, out_dir)
+    path = Path(out_dir) / "report.md"
+    atomic_write_bytes(path, text.encode())
     return path
