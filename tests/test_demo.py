@@ -28,3 +28,22 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
     again = subprocess.run([sys.executable, "-m", "admitdiff.cli", "demo", "--preset", "smoke", "--out", str(out)],
                            capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "training" not in again.stdout and "evaluating" not in again.stdout
+    # tools/reproduce.py on the same folder, evaluation stage only: it redoes just the removed cell and writes
+    # a results file whose plot and video links resolve next to it
+    import re
+    import shutil
+    from pathlib import Path
+
+    shutil.rmtree(out / "results" / "drawer_admitdiff")
+    md = tmp_path / "docs" / "results.md"
+    repro = subprocess.run([sys.executable, "tools/reproduce.py", "--preset", "smoke", "--tasks", "drawer", "--out",
+                            str(out), "--stages", "eval", "--results-md", str(md)],
+                           capture_output=True, text=True, timeout=600, cwd=Path(__file__).parents[1])
+    assert repro.returncode == 0, repro.stderr[-4000:]
+    assert "evaluating admitdiff " in repro.stdout and "evaluating dp" not in repro.stdout
+    assert "training" not in repro.stdout
+    text = md.read_text()
+    links = re.findall(r"\]\(([^)]+)\)", text)
+    assert any(v.endswith(".mp4") for v in links) and any(p.endswith(".png") for p in links)
+    assert all((md.parent / link).is_file() for link in links)
+    assert json.loads((out / "results" / "drawer_admitdiff" / "summary.json").read_text())["trials"] == 2
