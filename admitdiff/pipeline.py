@@ -186,9 +186,18 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         store = root / "data" / task
         t0 = time.perf_counter()
         have = EpisodeStore.open(store).num_episodes if (store / "manifest.json").exists() else 0
+        if have and not preset.low_dim:  # a vision study cannot train on a store collected without images
+            from admitdiff.sim.tasks.base import TaskConfig
+
+            need = [keys.CAMERA_KEYS[c] for c in TaskConfig.load(task).cameras]
+            lacking = [k for k in need if k not in (EpisodeStore.open(store).schema or {})]
+            if lacking:
+                raise ValueError(f"{store}: this demonstration store has no {lacking} images (collected for "
+                                 "low-dimensional training); give the vision study its own folder")
         if have < preset.episodes and "collect" in stages:
             log(f"[{task}] collecting {preset.episodes} demonstrations ({preset.workers} workers)")
-            s = collect(CollectConfig(task=task, episodes=preset.episodes, out=str(store), workers=preset.workers))
+            s = collect(CollectConfig(task=task, episodes=preset.episodes, out=str(store), workers=preset.workers,
+                                      images=not preset.low_dim))
             log(f"[{task}] demonstrations: {s['successes']}/{s['collected']} succeeded in {s.get('wall_s', 0)} s")
             record(f"{task}/collect", time.perf_counter() - t0)
         runs_root = root / "runs" / task

@@ -47,3 +47,27 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
     assert any(v.endswith(".mp4") for v in links) and any(p.endswith(".png") for p in links)
     assert all((md.parent / link).is_file() for link in links)
     assert json.loads((out / "results" / "drawer_admitdiff" / "summary.json").read_text())["trials"] == 2
+
+
+def test_reproduce_vision_smoke_trains_and_evaluates_on_camera_images(tmp_path):
+    """``tools/reproduce.py --vision``: demonstrations with images, policies with ResNet-18 camera encoders,
+    evaluation rendering the cameras; a low-dimensional store in the same folder is refused, by name."""
+    from pathlib import Path
+
+    repo = Path(__file__).parents[1]
+    out, md = tmp_path / "vision", tmp_path / "results_vision.md"
+    cmd = [sys.executable, "tools/reproduce.py", "--preset", "smoke", "--vision", "--tasks", "drawer", "--out", str(out),
+           "--results-md", str(md)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, cwd=repo)
+    assert res.returncode == 0, res.stderr[-4000:]
+    cfg = json.loads((out / "runs" / "drawer" / "admitdiff_student" / "export" / "config.json").read_text())
+    assert cfg["policy_config"]["cameras"] and "image_global" in cfg["obs_spec"] and "object_state" not in cfg["obs_spec"]
+    for method in ("dp", "cp", "admitdiff_wo_fc", "admitdiff"):
+        assert json.loads((out / "results" / f"drawer_{method}" / "summary.json").read_text())["trials"] == 2
+    assert "## Success rate" in md.read_text()
+    low = tmp_path / "low"
+    subprocess.run([sys.executable, "-m", "admitdiff.cli", "collect", "--task", "drawer", "--episodes", "1", "--out",
+                    str(low / "data" / "drawer")], capture_output=True, text=True, timeout=600, check=True)
+    bad = subprocess.run(cmd[:-4] + ["--out", str(low), "--results-md", str(md)], capture_output=True, text=True,
+                         timeout=600, cwd=repo)
+    assert bad.returncode != 0 and "has no ['image_global'] images" in bad.stderr

@@ -1,12 +1,14 @@
 """Reproduce the paper's study in simulation: 5 tasks x 4 methods x 20 trials, then the report.
 
     python tools/reproduce.py [--tasks insertion door drawer wipe draw] [--vision] [--out runs/study]
-                              [--preset study|full] [--results-md docs/results.md]
+                              [--preset study|full] [--results-md docs/results_study.md]
+                              [--stages collect train eval]
 
 Low-dimensional observations by default (CPU-sized); ``--vision`` trains on the task's cameras instead.
 Resumable: every finished cell (store, training run, evaluation) is skipped on a rerun, so an interrupted
-study continues where it stopped. At the end it writes ``docs/results.md`` with the commit, the seeds, the
-preset (configs) and the wall time next to the report's tables: only numbers this command produced.
+study continues where it stopped. At the end it writes ``docs/results_study.md`` (``_vision`` with
+``--vision``) with the commit, the seeds, the preset (configs) and the wall time next to the report's tables:
+only numbers this command produced. ``docs/results.md`` quotes and discusses them.
 """
 
 from __future__ import annotations
@@ -30,11 +32,14 @@ def main() -> None:
     ap.add_argument("--preset", default="study", choices=sorted(PRESETS),
                     help="study: CPU-sized (the default, what docs/results.md reports); full: larger networks")
     ap.add_argument("--vision", action="store_true", help="train on camera images instead of object state")
-    ap.add_argument("--out", default="runs/study")
-    ap.add_argument("--results-md", default="docs/results.md")
+    ap.add_argument("--out", default=None, help="study folder (default runs/study, with --vision runs/study_vision)")
+    ap.add_argument("--results-md", default=None,
+                    help="generated results file (default docs/results_study.md, with --vision _vision.md)")
     ap.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),
                     help="run only these stages (e.g. collect train now, eval later); finished cells are skipped")
     args = ap.parse_args()
+    args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
+    args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
     preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision)
     t0 = time.perf_counter()
     res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages))
