@@ -139,6 +139,23 @@ def _paper_dsm_loss(policy, batch) -> float:
     return float(sum(v.mean() for v in per.values()))
 
 
+def _distillation_gap(module, batch, steps: int = 40) -> float:
+    """MSE (normalized units) between the student's one jump sigma_max -> sigma_min and the frozen teacher's
+    own ODE solve (Heun, ``steps``) from the same noise: what CTM distillation minimizes, against a fixed
+    reference (the training loss chases a moving target network)."""
+    s, t = module.online.eval(), module.teacher.eval()
+    e = t.config.edm
+    with torch.no_grad():
+        noise = torch.randn((len(batch), t.config.pred_horizon, t.config.action_dim),
+                            generator=torch.Generator().manual_seed(1)) * e.sigma_max
+        ode = edm.sample_heun(t.denoise, noise, edm.karras_sigmas(steps, e.sigma_min, e.sigma_max, e.rho),
+                              t.net.encoder(t.prepare_obs(batch)))
+        b = len(batch)
+        jump = s.jump(noise, torch.full((b,), e.sigma_max), torch.full((b,), e.sigma_min),
+                      s.net.encoder(s.prepare_obs(batch)))
+    return float(((jump - ode) ** 2).mean())
+
+
 def _loss(module, batch, key="loss") -> float:
     module.eval()
     with torch.no_grad():
@@ -181,12 +198,13 @@ def test_student_overfits_a_tiny_fixed_set(overfit_teacher, datamodule):
     module.fit_stats(datamodule.stats)
     w0 = module.student.net.unet.s_embed[-1].weight.detach().clone()         # zero at initialization
     before = (_loss(module, batch, "ctm"), _loss(module, batch), _sampled_mse(module.online, batch),
-              _loss(module, batch, "dsm"))
+              _loss(module, batch, "dsm"), _distillation_gap(module, batch))
     trainer(100).fit(module, train_dataloaders=fixed_loader(batch, 100))
     after = (_loss(module, batch, "ctm"), _loss(module, batch), _sampled_mse(module.online, batch),
-             _loss(module, batch, "dsm"))
+             _loss(module, batch, "dsm"), _distillation_gap(module, batch))
     print(f"student L_CTM {before[0]:.3f} -> {after[0]:.3f}, L_cons {before[1]:.3f} -> {after[1]:.3f}, "
-          f"one-step sampled MSE {before[2]:.4f} -> {after[2]:.4f}, L_DSM {before[3]:.4f} -> {after[3]:.4f}")
+          f"one-step sampled MSE {before[2]:.4f} -> {after[2]:.4f}, L_DSM {before[3]:.4f} -> {after[3]:.4f}, "
+          f"gap to the teacher's ODE {before[4]:.4f} -> {after[4]:.4f}")
     # Initialized from the teacher, the one-step jump from sigma_max is the teacher's Euler step: its
     # high-noise regression, the posterior mean. Distillation must move the long jump towards the teacher's
     # ODE solution: the one-step samples improve (measured 0.0134 -> 0.0063 in 100 steps). L_cons itself
@@ -194,8 +212,11 @@ def test_student_overfits_a_tiny_fixed_set(overfit_teacher, datamodule):
     # already-memorized windows is at its floor (0.65 -> 0.75).
     assert float(module.student.net.unet.s_embed[-1].weight.abs().max()) > 0 and float(w0.abs().max()) == 0
     assert not torch.equal(module.student_target.net.unet.s_embed[-1].weight, w0)
+    # The jump's distance to the teacher's own ODE solution from the same noise (a fixed reference): measured
+    # 0.0240 -> 0.0106 in 100 steps (2.3x; 0.0049 after 400: 4.9x, while L_CTM only goes 0.45 -> 0.25).
     assert after[0] < before[0]
     assert after[2] < before[2] / 1.5
+    assert after[4] < before[4] / 1.8
 
 
 def test_ddpm_overfits_a_tiny_fixed_set(datamodule):
