@@ -95,6 +95,11 @@ PRESETS = {
 # paper's protocol of 50 demonstrations and 20 trials per method
 PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=50, trials=20,
                                        steps=dict(PRESETS["demo"].steps))
+# the study with 3x the steps for every teacher and DP (students unchanged): on insertion the AdmitDiff teacher at
+# 6000 steps took its student from 0 to 40 % (docs/results.md); ~30 min of training per task on 2 cores
+PRESETS["long"] = dataclasses.replace(PRESETS["study"], name="long",
+                                      steps={**PRESETS["study"].steps, "admitdiff_teacher": 6000, "dp": 6000,
+                                             "cp_teacher": 6000})
 
 
 def _obs_keys(force: bool, low_dim: bool, cameras: list[str]) -> list[str]:
@@ -212,6 +217,9 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         for method, (run, mode) in EVALS.items():
             out = results / f"{task}_{method}"
             if not _results_complete(out, preset.trials) and "eval" in stages:
+                if not (runs_root / run / "export" / "config.json").is_file():  # only without the train stage
+                    log(f"[{task}] not evaluating {method}: {runs_root / run} has no export (train it first)")
+                    continue
                 log(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)")
                 t0 = time.perf_counter()
                 evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,

@@ -1,7 +1,7 @@
 """Reproduce the paper's study in simulation: 5 tasks x 4 methods x 20 trials, then the report.
 
     python tools/reproduce.py [--tasks insertion door drawer wipe draw] [--vision] [--out runs/study]
-                              [--preset study|full] [--results-md docs/results_study.md]
+                              [--preset study|long|full] [--results-md docs/results_study.md]
                               [--stages collect train eval]
 
 Low-dimensional observations by default (CPU-sized); ``--vision`` trains on the task's cameras instead.
@@ -30,7 +30,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("--tasks", nargs="+", default=list(keys.TASKS), choices=list(keys.TASKS))
     ap.add_argument("--preset", default="study", choices=sorted(PRESETS),
-                    help="study: CPU-sized (the default, what docs/results.md reports); full: larger networks")
+                    help="study: CPU-sized (the default, what docs/results.md reports); long: the study with 3x the "
+                         "teacher and DP steps; full: larger networks")
     ap.add_argument("--vision", action="store_true", help="train on camera images instead of object state")
     ap.add_argument("--out", default=None, help="study folder (default runs/study, with --vision runs/study_vision)")
     ap.add_argument("--results-md", default=None,
