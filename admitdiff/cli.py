@@ -177,8 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     dm = sub.add_parser("demo", help="the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
     dm.add_argument("--preset", choices=sorted(PRESETS), default="demo",
-                    help="demo: ~20 min on 2 CPU cores; smoke: a minute (tests); study: 50 demos / 20 trials "
-                         "(tools/reproduce.py); full: larger networks, longer training")
+                    help="demo: ~16 min on 2 CPU cores; smoke: a minute (tests); study: 50 demos / 20 trials "
+                         "(tools/reproduce.py); long: the study with 3x the teacher and DP steps; full: larger "
+                         "networks, longer training")
     dm.add_argument("--task", default="drawer")
     dm.add_argument("--trials", type=int, default=None, help="evaluation episodes per method (preset default)")
     dm.add_argument("--workers", type=int, default=None)

@@ -190,12 +190,13 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
             raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
         store = root / "data" / task
         t0 = time.perf_counter()
-        have = EpisodeStore.open(store).num_episodes if (store / "manifest.json").exists() else 0
+        existing = EpisodeStore.open(store) if (store / "manifest.json").exists() else None
+        have = existing.num_episodes if existing else 0
         if have and not preset.low_dim:  # a vision study cannot train on a store collected without images
             from admitdiff.sim.tasks.base import TaskConfig
 
             need = [keys.CAMERA_KEYS[c] for c in TaskConfig.load(task).cameras]
-            lacking = [k for k in need if k not in (EpisodeStore.open(store).schema or {})]
+            lacking = [k for k in need if k not in (existing.schema or {})]
             if lacking:
                 raise ValueError(f"{store}: this demonstration store has no {lacking} images (collected for "
                                  "low-dimensional training); give the vision study its own folder")
