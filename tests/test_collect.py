@@ -1,7 +1,6 @@
 """`admitdiff collect`: killed with SIGKILL mid-episode, the store holds whole episodes; a rerun completes."""
 
 import json
-import os
 import signal
 import subprocess
 import sys

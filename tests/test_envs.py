@@ -2,7 +2,6 @@
 
 import functools
 
-import numpy as np
 import pytest
 import torch
 from torchrl.envs import ParallelEnv, SerialEnv

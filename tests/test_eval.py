@@ -6,7 +6,6 @@ import sys
 
 import pytest
 
-from admitdiff import keys
 from admitdiff.data import EpisodeStore, compute_stats
 from admitdiff.models.config import DDPMConfig, EDMConfig, EncoderConfig, PolicyConfig, UNetConfig
 from admitdiff.models.policy import AdmitDiffPolicy

@@ -7,7 +7,6 @@ unmodelled kinematic error) presses much harder.
 import mujoco
 import numpy as np
 import pytest
-import torch
 
 from admitdiff import keys
 from admitdiff.control.admittance import AdmittanceConfig

@@ -21,6 +21,7 @@ from torch.utils.data import DataLoader, Dataset
 from admitdiff import keys
 from admitdiff.models import UNetConfig, edm
 from admitdiff.training.datamodule import WindowDataModule, split_episodes
+from admitdiff.training.diagnostics import distillation_gap, module_loss, sampled_mse
 from admitdiff.training.export import check_compatible, export_policy, load_policy, read_export_config
 from admitdiff.training.modules import DDPMModule, OptimConfig, StudentModule, TeacherModule, load_teacher
 from training_helpers import LOWDIM_KEYS, make_store, tiny_config
@@ -113,16 +114,9 @@ def _high_noise_denoising_mse(policy, batch) -> float:
     return sum(errs) / len(errs)
 
 
-def _sampled_mse(policy, batch) -> float:
-    """MSE (normalized units, real steps) of chunks sampled by the policy vs the windows' ground truth."""
-    policy.eval()
-    with torch.no_grad():
-        chunk = policy.predict_chunk(batch, torch.Generator().manual_seed(0))
-    d = policy.config.action_dim
-    pred = policy.normalizer.normalize(keys.ACTION, chunk[..., :d])
-    gt = policy.normalizer.normalize(keys.ACTION, batch[keys.ACTION][..., :d])
-    m = batch[keys.PAD_MASK].float()[..., None]
-    return float(((pred - gt) ** 2 * m).sum() / (m.sum() * d))
+_sampled_mse = sampled_mse          # fixed-noise measurements, shared with tools/distill_tiny.py
+_distillation_gap = distillation_gap
+_loss = module_loss
 
 
 def _paper_dsm_loss(policy, batch) -> float:
@@ -137,29 +131,6 @@ def _paper_dsm_loss(policy, batch) -> float:
         per = edm.edm_training_loss(den, x0, cond, c.head_slices, c.edm.sigma_data, c.edm.p_mean, c.edm.p_std,
                                     c.edm.huber_c, "none", None, torch.Generator().manual_seed(0))
     return float(sum(v.mean() for v in per.values()))
-
-
-def _distillation_gap(module, batch, steps: int = 40) -> float:
-    """MSE (normalized units) between the student's one jump sigma_max -> sigma_min and the frozen teacher's
-    own ODE solve (Heun, ``steps``) from the same noise: what CTM distillation minimizes, against a fixed
-    reference (the training loss chases a moving target network)."""
-    s, t = module.online.eval(), module.teacher.eval()
-    e = t.config.edm
-    with torch.no_grad():
-        noise = torch.randn((len(batch), t.config.pred_horizon, t.config.action_dim),
-                            generator=torch.Generator().manual_seed(1)) * e.sigma_max
-        ode = edm.sample_heun(t.denoise, noise, edm.karras_sigmas(steps, e.sigma_min, e.sigma_max, e.rho),
-                              t.net.encoder(t.prepare_obs(batch)))
-        b = len(batch)
-        jump = s.jump(noise, torch.full((b,), e.sigma_max), torch.full((b,), e.sigma_min),
-                      s.net.encoder(s.prepare_obs(batch)))
-    return float(((jump - ode) ** 2).mean())
-
-
-def _loss(module, batch, key="loss") -> float:
-    module.eval()
-    with torch.no_grad():
-        return float(module.compute_losses(module.online, batch, torch.Generator().manual_seed(0))[key])
 
 
 @pytest.fixture(scope="module")
@@ -213,7 +184,10 @@ def test_student_overfits_a_tiny_fixed_set(overfit_teacher, datamodule):
     assert float(module.student.net.unet.s_embed[-1].weight.abs().max()) > 0 and float(w0.abs().max()) == 0
     assert not torch.equal(module.student_target.net.unet.s_embed[-1].weight, w0)
     # The jump's distance to the teacher's own ODE solution from the same noise (a fixed reference): measured
-    # 0.0240 -> 0.0106 in 100 steps (2.3x; 0.0049 after 400: 4.9x, while L_CTM only goes 0.45 -> 0.25).
+    # 0.0240 -> 0.0106 in 100 steps (2.3x). The issue's 10x, read for the student as this distillation error
+    # (L_cons starts at the teacher's L_DSM optimum), takes longer than a test should: tools/distill_tiny.py,
+    # the same set and modules, measured 11.9x in 1600 steps (one-step sampled MSE 10.9x, L_CTM 3.0x, L_cons
+    # 2.1x; docs/bench/distill_tiny.json).
     assert after[0] < before[0]
     assert after[2] < before[2] / 1.5
     assert after[4] < before[4] / 1.8

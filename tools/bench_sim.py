@@ -14,7 +14,6 @@ import platform
 import time
 
 import mujoco
-import numpy as np
 import torch
 
 

@@ -11,7 +11,6 @@ the data is always ``WindowDataModule``. Tracking defaults to wandb OFFLINE: ``W
 from __future__ import annotations
 
 import os
-import sys
 from typing import Optional
 
 from jsonargparse import Namespace
