@@ -13,7 +13,8 @@ the ``StudentModule`` is distilled from its export, both through ``lightning.Tra
 * ``loss`` (L_cons), ``ctm`` (L_CTM) and ``dsm`` (L_DSM): the training loss and its two terms.
 
 Prints (and with ``--out`` writes) {"config", "teacher", "student": [{"step", ...}], "ratios", "wall_s"};
-``ratios`` are first / last. Takes ~8 min on 2 CPU cores at the defaults.
+``ratios`` are first / last. The teacher's ``sampled_mse`` is its own sampler's at this tiny config's
+``edm.num_steps`` = 4 Heun steps (coarse from sigma_max = 80; the reference ODE above uses 40). Takes ~8 min on 2 CPU cores at the defaults.
 """
 
 from __future__ import annotations
