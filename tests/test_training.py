@@ -16,12 +16,11 @@ import lightning as L
 import pytest
 import torch
 import yaml
-from torch.utils.data import DataLoader, Dataset
 
 from admitdiff import keys
 from admitdiff.models import UNetConfig, edm
 from admitdiff.training.datamodule import WindowDataModule, split_episodes
-from admitdiff.training.diagnostics import distillation_gap, module_loss, sampled_mse
+from admitdiff.training.diagnostics import distillation_gap, fixed_loader, module_loss, sampled_mse
 from admitdiff.training.export import check_compatible, export_policy, load_policy, read_export_config
 from admitdiff.training.modules import DDPMModule, OptimConfig, StudentModule, TeacherModule, load_teacher
 from training_helpers import LOWDIM_KEYS, make_store, tiny_config
@@ -49,27 +48,6 @@ def trainer(steps: int, **kw) -> L.Trainer:
                 enable_model_summary=False, limit_val_batches=0, accelerator="cpu")
     args.update(kw)
     return L.Trainer(**args)
-
-
-class FixedBatches(Dataset):
-    """The same batch of windows ``n`` times: a tiny fixed training set for the over-fitting tests."""
-
-    def __init__(self, batch, n: int) -> None:
-        self.batch, self.n = batch, n
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i):
-        return self.batch
-
-
-def fixed_loader(batch, n: int) -> DataLoader:
-    return DataLoader(FixedBatches(batch, n), batch_size=None, collate_fn=_same)
-
-
-def _same(b):
-    return b
 
 
 # ---- data ------------------------------------------------------------------------------------------------

@@ -28,30 +28,12 @@ from pathlib import Path
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset
 
 from admitdiff.data.synthetic import LOWDIM_KEYS, make_store
 from admitdiff.models import CTMConfig, DDPMConfig, EDMConfig, EncoderConfig, PolicyConfig, UNetConfig
 from admitdiff.training.datamodule import WindowDataModule
-from admitdiff.training.diagnostics import distillation_gap, module_loss, sampled_mse
+from admitdiff.training.diagnostics import distillation_gap, fixed_loader, module_loss, sampled_mse
 from admitdiff.training.modules import OptimConfig, StudentModule, TeacherModule
-
-
-class _Fixed(Dataset):
-    """The same batch ``n`` times."""
-
-    def __init__(self, batch, n: int) -> None:
-        self.batch, self.n = batch, n
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i):
-        return self.batch
-
-
-def _loader(batch, n: int) -> DataLoader:
-    return DataLoader(_Fixed(batch, n), batch_size=None, collate_fn=lambda b: b)
 
 
 def _trainer(steps: int, callbacks=()) -> L.Trainer:
@@ -100,7 +82,7 @@ def main() -> None:
     teacher = TeacherModule(cfg, optim=optim)
     teacher.fit_stats(dm.stats)
     t_before = module_loss(teacher, t_batch)
-    _trainer(args.teacher_steps).fit(teacher, train_dataloaders=_loader(t_batch, args.teacher_steps))
+    _trainer(args.teacher_steps).fit(teacher, train_dataloaders=fixed_loader(t_batch, args.teacher_steps))
     teacher_row = {"steps": args.teacher_steps, "loss_before": round(t_before, 5),
                    "loss_after": round(module_loss(teacher, t_batch), 5),
                    "sampled_mse": round(sampled_mse(teacher.online, t_batch), 5), "t_s": round(time.perf_counter() - t0, 1)}
@@ -123,7 +105,7 @@ def main() -> None:
                 print(json.dumps(rows[-1]), flush=True)
                 module.train(was)
 
-    _trainer(args.student_steps, [Probe()]).fit(student, train_dataloaders=_loader(s_batch, args.student_steps))
+    _trainer(args.student_steps, [Probe()]).fit(student, train_dataloaders=fixed_loader(s_batch, args.student_steps))
     first, last = rows[0], rows[-1]
     ratios = {k: round(first[k] / last[k], 2) for k in ("gap", "sampled_mse", "loss", "ctm", "dsm") if last[k] > 0}
     out = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},

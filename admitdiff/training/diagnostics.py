@@ -1,5 +1,6 @@
-"""Fixed-reference measurements of a training module on a batch of windows: for the over-fitting tests and
-``tools/distill_tiny.py``. Every one uses fixed noise (seeded generators), so two calls are comparable.
+"""Fixed-reference measurements of a training module on a batch of windows, and a loader that repeats one
+batch: for the over-fitting tests and ``tools/distill_tiny.py``. Every measurement uses fixed noise (seeded
+generators), so two calls are comparable.
 
 Units: normalized action space (the [-1, 1] min-max normalization of the store's stats).
 """
@@ -10,6 +11,7 @@ from typing import Mapping
 
 import torch
 from torch import Tensor
+from torch.utils.data import DataLoader, Dataset
 
 from admitdiff import keys
 from admitdiff.models import edm
@@ -52,3 +54,25 @@ def distillation_gap(module, batch: Mapping[str, Tensor], ode_steps: int = 40, s
         jump = s.jump(noise, torch.full((b,), e.sigma_max), torch.full((b,), e.sigma_min),
                       s.net.encoder(s.prepare_obs(batch)))
     return float(((jump - ode) ** 2).mean())
+
+
+class FixedBatches(Dataset):
+    """The same batch of windows ``n`` times: a tiny fixed training set."""
+
+    def __init__(self, batch, n: int) -> None:
+        self.batch, self.n = batch, n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i):
+        return self.batch
+
+
+def _same(b):
+    return b
+
+
+def fixed_loader(batch, n: int) -> DataLoader:
+    """A DataLoader yielding ``batch`` (already batched) ``n`` times, for ``Trainer.fit`` over a fixed set."""
+    return DataLoader(FixedBatches(batch, n), batch_size=None, collate_fn=_same)
