@@ -157,8 +157,8 @@ def test_student_overfits_a_tiny_fixed_set(overfit_teacher, datamodule):
     # Initialized from the teacher, the one-step jump from sigma_max is the teacher's Euler step: its
     # high-noise regression, the posterior mean. Distillation must move the long jump towards the teacher's
     # ODE solution: the one-step samples improve (measured 0.0134 -> 0.0063 in 100 steps). L_cons itself
-    # does not fall 10x: L_CTM chases a moving target network (0.45 -> 0.40) and the unweighted L_DSM of the
-    # already-memorized windows is at its floor (0.65 -> 0.75).
+    # does not fall 10x: L_CTM chases a moving target network (0.45 -> 0.40) and the unweighted L_DSM starts
+    # where the teacher's training left it (0.65 -> 0.75 while the long jumps move; 0.38 after 1600 steps).
     assert float(module.student.net.unet.s_embed[-1].weight.abs().max()) > 0 and float(w0.abs().max()) == 0
     assert not torch.equal(module.student_target.net.unet.s_embed[-1].weight, w0)
     # The jump's distance to the teacher's own ODE solution from the same noise (a fixed reference): measured
