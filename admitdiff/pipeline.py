@@ -145,6 +145,11 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
     return args
 
 
+def _has_export(run_dir: Path) -> bool:
+    """A training run is finished once its policy export is written (config.json lands last)."""
+    return (run_dir / "export" / "config.json").is_file()
+
+
 def _results_complete(path: Path, trials: int) -> bool:
     s = path / "summary.json"
     return s.is_file() and json.loads(s.read_text()).get("trials", 0) >= trials
@@ -209,7 +214,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         runs_root = root / "runs" / task
         for run in TRAININGS:
             run_dir = runs_root / run
-            if (run_dir / "export" / "config.json").is_file() or "train" not in stages:
+            if _has_export(run_dir) or "train" not in stages:
                 continue
             log(f"[{task}] training {run} ({preset.steps[run]} steps)")
             t0 = time.perf_counter()
@@ -218,7 +223,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         for method, (run, mode) in EVALS.items():
             out = results / f"{task}_{method}"
             if not _results_complete(out, preset.trials) and "eval" in stages:
-                if not (runs_root / run / "export" / "config.json").is_file():  # only without the train stage
+                if not _has_export(runs_root / run):  # only without the train stage
                     log(f"[{task}] not evaluating {method}: {runs_root / run} has no export (train it first)")
                     continue
                 log(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)")

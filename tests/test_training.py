@@ -92,11 +92,6 @@ def _high_noise_denoising_mse(policy, batch) -> float:
     return sum(errs) / len(errs)
 
 
-_sampled_mse = sampled_mse          # fixed-noise measurements, shared with tools/distill_tiny.py
-_distillation_gap = distillation_gap
-_loss = module_loss
-
-
 def _paper_dsm_loss(policy, batch) -> float:
     """The paper's L_DSM read literally: pseudo-Huber rho(A_0, D(A_0 + sigma n; sigma)), sigma log-normal,
     no lambda(sigma) weighting; fixed noise and sigmas. D is the teacher's denoiser or the student's g(., t, t)."""
@@ -117,11 +112,11 @@ def overfit_teacher(datamodule, tmp_path_factory):
     batch = _fixed_windows(datamodule)
     module = TeacherModule(tiny_config(sampler="teacher"), optim=OptimConfig(lr=3e-3, warmup_steps=10))
     module.fit_stats(datamodule.stats)
-    before = (_loss(module, batch), _high_noise_denoising_mse(module.online, batch), _sampled_mse(module.online, batch),
-              _paper_dsm_loss(module.online, batch))
+    before = (module_loss(module, batch), _high_noise_denoising_mse(module.online, batch),
+              sampled_mse(module.online, batch), _paper_dsm_loss(module.online, batch))
     trainer(1000).fit(module, train_dataloaders=fixed_loader(batch, 1000))
-    after = (_loss(module, batch), _high_noise_denoising_mse(module.online, batch), _sampled_mse(module.online, batch),
-             _paper_dsm_loss(module.online, batch))
+    after = (module_loss(module, batch), _high_noise_denoising_mse(module.online, batch),
+             sampled_mse(module.online, batch), _paper_dsm_loss(module.online, batch))
     export = module.export(tmp_path_factory.mktemp("teacher") / "export")
     return module, batch, before, after, export
 
@@ -146,11 +141,11 @@ def test_student_overfits_a_tiny_fixed_set(overfit_teacher, datamodule):
     module = StudentModule(str(export), optim=OptimConfig(lr=3e-3, warmup_steps=10))
     module.fit_stats(datamodule.stats)
     w0 = module.student.net.unet.s_embed[-1].weight.detach().clone()         # zero at initialization
-    before = (_loss(module, batch, "ctm"), _loss(module, batch), _sampled_mse(module.online, batch),
-              _loss(module, batch, "dsm"), _distillation_gap(module, batch))
+    before = (module_loss(module, batch, "ctm"), module_loss(module, batch), sampled_mse(module.online, batch),
+              module_loss(module, batch, "dsm"), distillation_gap(module, batch))
     trainer(100).fit(module, train_dataloaders=fixed_loader(batch, 100))
-    after = (_loss(module, batch, "ctm"), _loss(module, batch), _sampled_mse(module.online, batch),
-             _loss(module, batch, "dsm"), _distillation_gap(module, batch))
+    after = (module_loss(module, batch, "ctm"), module_loss(module, batch), sampled_mse(module.online, batch),
+             module_loss(module, batch, "dsm"), distillation_gap(module, batch))
     print(f"student L_CTM {before[0]:.3f} -> {after[0]:.3f}, L_cons {before[1]:.3f} -> {after[1]:.3f}, "
           f"one-step sampled MSE {before[2]:.4f} -> {after[2]:.4f}, L_DSM {before[3]:.4f} -> {after[3]:.4f}, "
           f"gap to the teacher's ODE {before[4]:.4f} -> {after[4]:.4f}")
@@ -163,7 +158,7 @@ def test_student_overfits_a_tiny_fixed_set(overfit_teacher, datamodule):
     assert not torch.equal(module.student_target.net.unet.s_embed[-1].weight, w0)
     # The jump's distance to the teacher's own ODE solution from the same noise (a fixed reference): measured
     # 0.0240 -> 0.0106 in 100 steps (2.3x). The issue's 10x, read for the student as this distillation error
-    # (L_cons starts at the teacher's L_DSM optimum), takes longer than a test should: tools/distill_tiny.py,
+    # (L_cons starts from the teacher's weights), takes longer than a test should: tools/distill_tiny.py,
     # the same set and modules, measured 11.9x in 1600 steps (one-step sampled MSE 10.9x, L_CTM 3.0x, L_cons
     # 2.1x; docs/bench/distill_tiny.json).
     assert after[0] < before[0]
@@ -178,9 +173,9 @@ def test_ddpm_overfits_a_tiny_fixed_set(datamodule):
                                                    multi_head=False))
     module = DDPMModule(cfg, optim=OptimConfig(lr=3e-3, warmup_steps=10))
     module.fit_stats(datamodule.stats)
-    loss0, s0 = _loss(module, batch), _sampled_mse(module.online, batch)
+    loss0, s0 = module_loss(module, batch), sampled_mse(module.online, batch)
     trainer(250).fit(module, train_dataloaders=fixed_loader(batch, 250))
-    loss1, s1 = _loss(module, batch), _sampled_mse(module.online, batch)
+    loss1, s1 = module_loss(module, batch), sampled_mse(module.online, batch)
     print(f"ddpm loss {loss0:.3f} -> {loss1:.3f} sampled {s0:.4f} -> {s1:.4f}")
     # the issue's criterion: the epsilon loss falls at least 10x (measured 13x; before the U-Net's
     # full-length skip the finger dims did not learn and it plateaued at 1.6x)

@@ -30,9 +30,9 @@ import lightning as L
 import torch
 
 from admitdiff.data.synthetic import LOWDIM_KEYS, make_store
-from admitdiff.models import CTMConfig, DDPMConfig, EDMConfig, EncoderConfig, PolicyConfig, UNetConfig
 from admitdiff.training.datamodule import WindowDataModule
-from admitdiff.training.diagnostics import distillation_gap, fixed_loader, module_loss, sampled_mse
+from admitdiff.training.diagnostics import (distillation_gap, fixed_loader, module_loss, sampled_mse,
+                                           tiny_policy_config)
 from admitdiff.training.modules import OptimConfig, StudentModule, TeacherModule
 
 
@@ -71,10 +71,7 @@ def main() -> None:
     dm.setup("fit")
     n = len(dm.train_set)
     windows = list(range(0, n, n // 4))[:4]                  # 4 windows of the training split
-    cfg = PolicyConfig(task="drawer", cameras=(), sampler="teacher",
-                       unet=UNetConfig(down_dims=(64, 128), time_embed_dim=32),
-                       encoder=EncoderConfig(lowdim_hidden_dim=32, lowdim_feature_dim=16), edm=EDMConfig(num_steps=4),
-                       ctm=CTMConfig(num_bins=20), ddpm=DDPMConfig(num_inference_steps=10))
+    cfg = tiny_policy_config(sampler="teacher")               # the tests' CPU-sized low-dim policy
     optim = OptimConfig(lr=args.lr, warmup_steps=10)
 
     torch.manual_seed(args.seed)

@@ -14,8 +14,19 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Dataset
 
 from admitdiff import keys
-from admitdiff.models import edm
+from admitdiff.models import CTMConfig, DDPMConfig, EDMConfig, EncoderConfig, PolicyConfig, UNetConfig, edm
 from admitdiff.models.policy import AdmitDiffPolicy
+
+
+def tiny_policy_config(**kw) -> PolicyConfig:
+    """The low-dim policy of the over-fitting tests and ``tools/distill_tiny.py``, small enough for a CPU;
+    ``kw`` overrides fields. down_dims[0] >= 2 D keeps DP's U-Net (whose last up level reconstructs T from
+    T/2 positions) free of an information bottleneck."""
+    base = dict(task="drawer", cameras=(), unet=UNetConfig(down_dims=(64, 128), time_embed_dim=32),
+                encoder=EncoderConfig(lowdim_hidden_dim=32, lowdim_feature_dim=16), edm=EDMConfig(num_steps=4),
+                ctm=CTMConfig(num_bins=20), ddpm=DDPMConfig(num_inference_steps=10))
+    base.update(kw)
+    return PolicyConfig(**base)
 
 
 def module_loss(module, batch: Mapping[str, Tensor], key: str = "loss", seed: int = 0) -> float:
