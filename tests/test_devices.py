@@ -124,8 +124,8 @@ def test_reading_validates_shapes():
 
 
 @pytest.mark.parametrize("cls, module, hint", [
-    (SpaceMouseDevice, "pyspacemouse", "pip install pyspacemouse"),
-    (T265Device, "pyrealsense2", "pip install pyrealsense2"),
+    (SpaceMouseDevice, "pyspacemouse", r"admitdiff\[hardware\]"),
+    (T265Device, "pyrealsense2", r"admitdiff\[hardware\]"),
     (LeapMotionDevice, "leap", "leapc-python-bindings"),
 ])
 def test_hardware_adapters_name_the_missing_sdk(cls, module, hint):

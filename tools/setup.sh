@@ -3,14 +3,17 @@
 #  - a virtual environment cached OUTSIDE the checkout, keyed by the hash of requirements.txt,
 #    so a second run (or a fresh CI clone on the same machine) reuses it in seconds;
 #  - the pinned stack in ONE pip command (torch + torchvision together, see requirements.txt);
-#  - this checkout installed editable on top (cheap, redone when the venv points elsewhere);
+#  - this checkout installed editable on top (cheap; redone when the venv holds another clone or none:
+#    see admitdiff_installed in setup_lib.sh);
 #  - Debian GL packages for headless EGL rendering, only if missing;
 #  - the robot models (admitdiff assets), which is itself idempotent.
 set -euo pipefail
 ADMITDIFF_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+source "$ADMITDIFF_ROOT/tools/setup_lib.sh"
 CACHE="${ADMITDIFF_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/admitdiff}"
 KEY="$(cat "$ADMITDIFF_ROOT/requirements.txt" | sha256sum | cut -c1-12)"
 VENV="${ADMITDIFF_VENV:-$CACHE/venv-$KEY}"
+export ADMITDIFF_CACHE="$CACHE"   # the robot models go to $ADMITDIFF_CACHE/assets (sim/assets.py)
 PY="${ADMITDIFF_PYTHON:-python3.11}"
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 
@@ -31,20 +34,12 @@ if [ ! -f "$VENV/.complete" ]; then
   rm -rf "$VENV"
   mkdir -p "$CACHE"
   "$PY" -m venv "$VENV"
-  "$VENV/bin/python" -m pip install -q --upgrade pip setuptools wheel
+  "$VENV/bin/python" -m pip install -q pip==26.3.1 setuptools==84.2.1 wheel==0.48.0   # the build tools, pinned too
   "$VENV/bin/python" -m pip install -q -r "$ADMITDIFF_ROOT/requirements.txt"
   touch "$VENV/.complete"
 fi
 
-# Editable install of this checkout (no deps: they are all in the venv already).
-if ! "$VENV/bin/python" - "$ADMITDIFF_ROOT" <<'PYEOF' 2>/dev/null
-import sys, pathlib, admitdiff
-sys.exit(0 if pathlib.Path(admitdiff.__file__).resolve().parents[1] == pathlib.Path(sys.argv[1]).resolve() else 1)
-PYEOF
-then
-  log "installing this checkout (editable)"
-  "$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation -e "$ADMITDIFF_ROOT"
-fi
+admitdiff_ensure_editable "$VENV" "$ADMITDIFF_ROOT"
 
 export PATH="$VENV/bin:$PATH"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"

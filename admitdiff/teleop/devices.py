@@ -102,7 +102,8 @@ class TeleopDevice(Protocol):
 
 
 def _missing(device: str, module: str, install: str) -> DeviceUnavailable:
-    return DeviceUnavailable(f"{device} needs the Python module {module!r}, which is not importable here. "
+    return DeviceUnavailable(f"{device} needs the Python module {module!r} (the optional extra "
+                             f"`pip install 'admitdiff[hardware]'`), which is not importable here. "
                              f"Install: {install}. Or use the keyboard or replay device.")
 
 
@@ -286,7 +287,7 @@ class SpaceMouseDevice:
         try:
             import pyspacemouse
         except ImportError as e:
-            raise _missing("SpaceMouseDevice", "pyspacemouse", "`pip install pyspacemouse` (it also needs the hidapi "
+            raise _missing("SpaceMouseDevice", "pyspacemouse", "`pip install 'admitdiff[hardware]'` (it also needs the hidapi "
                            "C library, e.g. `apt-get install libhidapi-dev`)") from e
         if not pyspacemouse.open():
             raise DeviceUnavailable("pyspacemouse found no SpaceMouse: check the USB connection and hidraw "
@@ -446,7 +447,7 @@ class T265Device:
         try:
             import pyrealsense2 as rs
         except ImportError as e:
-            raise _missing("T265Device", "pyrealsense2", "`pip install pyrealsense2==2.53.1.4623` (the last "
+            raise _missing("T265Device", "pyrealsense2", "`pip install 'admitdiff[hardware]'` on Python 3.10 (pyrealsense2 2.53.1, the last "
                            "librealsense release that supports the T265)") from e
         self._rs = rs
         self._pipe = rs.pipeline()

@@ -38,4 +38,4 @@ params:
   plug_mass_kg: 0.05
   seat_tolerance_m: 0.0015     # success: inserted >= 16.5 mm of 18 mm
   jam_force_n: 30.0            # failure: > 30 N on the socket ...
-  jam_time_s: 0.5              # ... for 0.5 s without going in
+  jam_time_s: 0.5              # ... for 80 % of a 0.5 s window without going in

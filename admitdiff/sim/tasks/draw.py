@@ -171,8 +171,8 @@ class DrawTask(Task):
         self.tip_force_filtered = 0.0
         self.tip_force_ink = 0.0
         dt = m.opt.timestep
-        self._alpha = dt / (1.0 / (2 * math.pi * BREAK_FILTER_HZ) + dt)
-        self._alpha_ink = dt / (1.0 / (2 * math.pi * INK_FILTER_HZ) + dt)
+        self._alpha = tools.lowpass_alpha(BREAK_FILTER_HZ, dt)
+        self._alpha_ink = tools.lowpass_alpha(INK_FILTER_HZ, dt)
         self.shape = SHAPES[0]
         self._band = (self.p["ink_force_min_n"], self.p["ink_force_max_n"])
         self._r2 = self.p["ink_radius_m"] ** 2

@@ -15,8 +15,11 @@ Scene (primitives, world frame, the table top at z = 0)::
 
 Seated (``success``): the prong is in the hole and inserted to within ``seat_tolerance_m`` of its full length
 (the lower collar then rests on the board). Jam (``failure``): the plug presses on the socket with more than
-``jam_force_n`` for ``jam_time_s`` while its insertion depth gains less than 0.5 mm (checked at 20 Hz in
-``physics_hook``): a wedged or misaligned plug pushed hard, which a real socket or plug would not survive.
+``jam_force_n`` for ``jam_time_s`` while its insertion depth gains less than 0.5 mm: judged at 20 Hz in
+``physics_hook`` over a sliding window of ``jam_time_s``, jammed when at least ``JAM_FRACTION`` of the window's
+samples are above the force (so one chattering sample of a rim contact does not reset it) and the depth rose
+by less than 0.5 mm across it. A wedged or misaligned plug pushed hard, which a real socket or plug would not
+survive.
 
 Visible state (``object_state``, 11): plug grip datum x, y, z (m), plug yaw (rad), prong tip centre x, y, z (m;
 the plug tilts a little in the cage, so the tip is not straight below the datum), marked hole centre x, y (m),
@@ -27,6 +30,7 @@ the hole's offset from the tape, the board's height error, the prong-socket fric
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import mujoco
 import numpy as np
@@ -48,12 +52,13 @@ _REQUIRED = {
     "plug_mass_kg": "plug mass, kg",
     "seat_tolerance_m": "success: inserted to within this of the prong length, m",
     "jam_force_n": "failure: plug-socket normal force above this ...",
-    "jam_time_s": "... for this long without progress, s",
+    "jam_time_s": "... for JAM_FRACTION of a window this long without progress, s",
 }
 _RANDOMIZED = ("plug_x_m", "plug_y_m", "plug_yaw_rad", "hole_x_m", "hole_y_m", "board_yaw_rad",
                "hole_offset_x_m", "hole_offset_y_m", "socket_height_error_m", "plug_friction")
 _JAM_EVERY = 25            # physics steps between jam checks (20 Hz)
 _JAM_PROGRESS_M = 0.0005   # depth gain that counts as progress
+JAM_FRACTION = 0.8         # of the jam window's samples above jam_force_n
 
 
 @register
@@ -123,8 +128,7 @@ class InsertionTask(Task):
 
     def _reset_jam(self) -> None:
         self._k = 0
-        self._over = 0
-        self._depth_at_over = 0.0
+        self._window: deque[tuple[bool, float]] = deque(maxlen=self._jam_steps)   # (above the force?, depth m)
         self.jammed = False
         self.max_contact_force = 0.0
 
@@ -157,17 +161,15 @@ class InsertionTask(Task):
             return
         f = tools.contact_force_between(sim.model, sim.data, self.plug_body, self.socket_geoms)
         self.max_contact_force = max(self.max_contact_force, f)
-        if f > self.p["jam_force_n"] and not self.success(sim):     # pressing a seated plug is not a jam
-            depth = self.insertion_depth(sim)
-            if self._over == 0:
-                self._depth_at_over = depth
-            self._over += 1
-            if depth - self._depth_at_over > _JAM_PROGRESS_M:   # still going in: not a jam
-                self._over, self._depth_at_over = 1, depth
-            if self._over >= self._jam_steps:
-                self.jammed = True
-        else:
-            self._over = 0
+        seated = self.success(sim)                                   # pressing a seated plug is not a jam
+        self._window.append((f > self.p["jam_force_n"] and not seated, self.insertion_depth(sim)))
+        if len(self._window) < self._jam_steps:
+            return
+        over = sum(o for o, _ in self._window)
+        depths = [dep for _, dep in self._window]
+        progress = max(depths) - depths[0]                           # still going in: not a jam
+        if over >= JAM_FRACTION * self._jam_steps and progress <= _JAM_PROGRESS_M:
+            self.jammed = True
 
     # ------------------------------------------------------------------ state
     def hole_frame(self, sim) -> tuple[np.ndarray, np.ndarray]:

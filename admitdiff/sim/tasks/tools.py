@@ -45,6 +45,14 @@ from admitdiff.sim.tasks.base import TaskConfig
 
 G = mujoco.mjtGeom
 
+
+def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
+    """Factor a of the first-order low-pass y += a (x - y) sampled every ``dt_s`` s with a cut-off of
+    ``cutoff_hz`` Hz (time constant 1 / (2 pi f_c)): a = dt / (tau + dt). The task predicates judge a
+    filtered force with it, so one chattering contact sample cannot make or reset a success or failure."""
+    tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return dt_s / (tau + dt_s)
+
 # ---- the grasp ---------------------------------------------------------------------------------------------
 # EE axes in world at hand yaw 0 (columns): x = (0, −1, 0) fingers, y = (0, 0, −1) index→ring, z = (1, 0, 0) palm.
 GRASP_R = np.array([[0.0, 0.0, 1.0],

@@ -9,7 +9,7 @@ Scene (primitives, world frame, the table top at z = 0)::
       felt pad box below the datum (it is the lower collar of the spool grip) + the spool shaft and upper collar
       4 box sites on the pad's bottom face, one per quadrant, each with a MuJoCo ``touch`` sensor
 
-Erasing (``physics_hook``, every 500 Hz step): a quadrant whose touch sensor reads at least ``erase_force_n``/4
+Erasing (``physics_hook``, every 500 Hz step): a quadrant whose touch sensor reads, low-passed at 20 Hz, at least ``erase_force_n``/4
 (the pad pressing with ``erase_force_n`` when flat) erases the ink cells under that quadrant's footprint on the
 board. A light touch, or a tilted pad that presses only on one edge, erases only where it presses. The cells
 are visual geoms: an erased cell turns transparent, so the cameras see the board get clean.
@@ -48,6 +48,7 @@ _REQUIRED = {
 _RANDOMIZED = ("eraser_x_m", "eraser_y_m", "eraser_yaw_rad", "board_x_m", "board_y_m", "mark_dx_m", "mark_dy_m",
                "board_height_error_m", "board_friction", "board_timeconst_s")
 _INK = (0.1, 0.15, 0.55, 1.0)   # blue marker ink
+ERASE_FILTER_HZ = 20.0          # Hz, low-pass on each quadrant's force before the erase test (the F/T sensor's)
 _BOARD_BITS = dict(contype=1, conaffinity=1)
 
 
@@ -121,6 +122,8 @@ class WipeTask(Task):
         self._t0 = int(self.touch_adr[0])
         self._ink_rgba = np.array(_INK)
         self._thr = 0.25 * self.p["erase_force_n"]
+        self._alpha = tools.lowpass_alpha(ERASE_FILTER_HZ, m.opt.timestep)
+        self.quadrant_force_filtered = np.zeros(4)      # N, low-passed touch reading per pad quadrant
         self._half = 0.5 * np.array(self.p["pad_size_m"][:2])
         self.erased = np.zeros(self.n_cells, bool)
         self.cells_world = np.zeros((self.n_cells, 2))
@@ -136,6 +139,7 @@ class WipeTask(Task):
         m.geom_friction[self.pad_geom, 0] = params["board_friction"]       # hidden (the pad's priority: its values rule)
         m.geom_solref[self.pad_geom, 0] = params["board_timeconst_s"]      # hidden: pad-board contact stiffness
         self.erased[:] = False
+        self.quadrant_force_filtered[:] = 0.0
         m.geom_rgba[self.cell_geoms] = self._ink_rgba
         self.cells_world = self.cells_local + [params["board_x_m"] + params["mark_dx_m"],
                                                params["board_y_m"] + params["mark_dy_m"]]
@@ -147,10 +151,14 @@ class WipeTask(Task):
         return params
 
     def physics_hook(self, sim) -> None:
+        # Judged on the quadrant forces low-passed at ERASE_FILTER_HZ (the F/T sensor's 20 Hz), not on the raw
+        # 500 Hz touch readings: a rattling pad's contact impulses neither erase nor stop erasing on their own.
         f = sim.data.sensordata[self._t0:self._t0 + 4]
-        if f.max() < self._thr:
+        self.quadrant_force_filtered += self._alpha * (f - self.quadrant_force_filtered)
+        fq = self.quadrant_force_filtered
+        if fq.max() < self._thr:
             return
-        self._erase(sim, f >= self._thr)
+        self._erase(sim, fq >= self._thr)
 
     def _erase(self, sim, pressed: np.ndarray) -> None:
         d = sim.data
