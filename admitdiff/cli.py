@@ -1,9 +1,72 @@
-"""The `admitdiff` command. This is the only module that wires the layers together."""
+"""The `admitdiff` command: argument parsing, then one call into a layer per subcommand.
+
+A user's mistake (:class:`admitdiff.errors.UserError`, a bad argument) prints one line and exits with status 2;
+``--debug`` shows the traceback. Anything else is a bug and keeps its traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+from admitdiff import __version__
+from admitdiff.errors import EXIT_USER_ERROR, UserError
+
+DESCRIPTION = """\
+admitdiff learns force-aware, compliant manipulation policies from demonstrations (the AdmitDiff Policy):
+collect scripted or teleoperated demonstrations of five contact-rich tasks on a simulated UR5e arm with a
+LEAP Hand, train diffusion policies that predict the pose, the fingers and the desired contact force, and
+evaluate them with admittance control against Diffusion Policy and Consistency Policy.
+
+Start with `admitdiff demo` (the whole study on one task) or `admitdiff demo --preset smoke` (one minute)."""
+
+TASK_NAMES = ("insertion", "door", "drawer", "wipe", "draw")   # keys.TASKS (checked in build_parser)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error: ``admitdiff <cmd>: error: <what> (see admitdiff <cmd> --help)``."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Help that shows every option's default (unless its text already says it, or there is none) and keeps
+    the description's line breaks."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or action.required or action.default is None or action.default is False \
+                or action.default == argparse.SUPPRESS:
+            return text
+        return text + " (default: %(default)s)"
+
+
+def _count(minimum: int):
+    """argparse type: an int >= ``minimum``, with a message that says so."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {text!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {v}")
+        return v
+
+    parse.__name__ = f"int>={minimum}"
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return v
 
 
 def _cmd_assets(args: argparse.Namespace) -> int:
@@ -65,8 +128,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from admitdiff.evaluation.report import build_report
+    from admitdiff.evaluation.report import build_report, find_runs
 
+    runs, problems = find_runs(args.runs)
+    if not runs:
+        why = "; ".join(problems) if problems else "no meta.json or episodes.csv in them"
+        raise UserError(f"no evaluation results in {' '.join(map(str, args.runs))} ({why}); give the folders "
+                        "`admitdiff eval` wrote (results/<task>_<method>) or a folder of them")
     path = build_report(args.runs, args.out)
     print(path.read_text())
     print(f"report written to {path}")
@@ -108,99 +176,146 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from admitdiff.pipeline import PRESETS  # light: imports only admitdiff.keys at module level
+def _sub(sub, name: str, help: str, **kw) -> argparse.ArgumentParser:
+    return sub.add_parser(name, help=help, description=help[0].upper() + help[1:] + ".", formatter_class=_Help, **kw)
 
-    p = argparse.ArgumentParser(prog="admitdiff", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
-    for name in LIGHTNING_COMMANDS:  # listed for --help; handled by LightningCLI in main()
-        sub.add_parser(name, help=f"LightningCLI {name}: admitdiff {name} -c conf/experiment/<task>_<method>.yaml "
-                                  "[--print_config] [overrides]", add_help=False)
-    a = sub.add_parser("assets", help="download (once) and extract the UR5e + LEAP Hand models into the user cache")
+
+def _add_sim_commands(sub) -> None:
+    a = _sub(sub, "assets", "download (once) and extract the UR5e + LEAP Hand models into the user cache")
     a.add_argument("--force", action="store_true", help="re-download and re-extract")
-    a.add_argument("--quiet", action="store_true")
+    a.add_argument("--quiet", action="store_true", help="print nothing when the models are already there")
     a.set_defaults(func=_cmd_assets)
 
-    c = sub.add_parser("check-sim", help="build the UR5e + LEAP scene, step it, render both cameras, print rates and the F/T at rest")
+    c = _sub(sub, "check-sim", "build the UR5e + LEAP scene, step it, render both cameras, print rates and the F/T at rest")
     c.add_argument("--out", default="outputs/check-sim", help="folder for the PNGs and check_sim.json")
-    c.add_argument("--seconds", type=float, default=2.0, help="sim time to step with random small targets (s)")
-    c.add_argument("--image-size", type=int, default=96, help="square image size (px)")
+    c.add_argument("--seconds", type=_positive_float, default=2.0, help="sim time to step with random small targets (s)")
+    c.add_argument("--image-size", type=_count(16), default=96, help="square image size (px)")
     c.add_argument("--smoke", action="store_true", help="a 0.2 s run for tests")
     c.set_defaults(func=_cmd_check_sim)
 
-    co = sub.add_parser("collect", help="scripted compliant demonstrations into the demonstration store (resumable)")
-    co.add_argument("--task", required=True, help="task name (insertion, door, drawer, wipe, draw)")
-    co.add_argument("--episodes", type=int, default=50, help="episodes the store should hold when done")
-    co.add_argument("--image-size", type=int, default=0,
+    co = _sub(sub, "collect", "scripted compliant demonstrations into the demonstration store (resumable)")
+    co.add_argument("--task", required=True, choices=TASK_NAMES, help="the task")
+    co.add_argument("--episodes", type=_count(1), default=50, help="episodes the store should hold when done")
+    co.add_argument("--image-size", type=_count(0), default=0,
                     help="render the task's cameras at this size (px); 0 = low-dimensional observations only")
-    co.add_argument("--workers", type=int, default=1, help="worker processes")
-    co.add_argument("--seed", type=int, default=0, help="world seed of the first episode (episode i uses seed + i)")
-    co.add_argument("--out", default=None, help="store folder (default data/<task>)")
+    co.add_argument("--workers", type=_count(1), default=1, help="worker processes")
+    co.add_argument("--seed", type=_count(0), default=0, help="world seed of the first episode (episode i uses seed + i)")
+    co.add_argument("--out", default=None, help="store folder (default: data/<task>)")
     co.add_argument("--drop-failed", action="store_true",
                     help="do not store failed demonstrations (default: keep them, marked success=False)")
     co.set_defaults(func=_cmd_collect)
 
-    tg = sub.add_parser("tune-gains", help="fit per-axis admittance gains in sim (beyond the paper) and compare with the paper's")
-    tg.add_argument("--task", required=True)
-    tg.add_argument("--episodes", type=int, default=3, help="recorded demonstrator rollouts to identify and tune on")
-    tg.add_argument("--steps", type=int, default=150, help="gradient steps")
-    tg.add_argument("--lr", type=float, default=0.05)
-    tg.add_argument("--out", default="results/tune-gains")
+    tg = _sub(sub, "tune-gains", "fit per-axis admittance gains in sim (beyond the paper) and compare with the paper's")
+    tg.add_argument("--task", required=True, choices=TASK_NAMES, help="the task")
+    tg.add_argument("--episodes", type=_count(1), default=3, help="recorded demonstrator rollouts to identify and tune on")
+    tg.add_argument("--steps", type=_count(1), default=150, help="gradient steps")
+    tg.add_argument("--lr", type=_positive_float, default=0.05, help="learning rate of the gain fit")
+    tg.add_argument("--out", default="results/tune-gains", help="output folder")
     tg.set_defaults(func=_cmd_tune_gains)
 
-    ev = sub.add_parser("eval", help="evaluate an exported policy in sim through a TorchRL collector")
-    ev.add_argument("--task", required=True)
+
+def _add_eval_commands(sub) -> None:
+    ev = _sub(sub, "eval", "evaluate an exported policy in sim through a TorchRL collector")
+    ev.add_argument("--task", required=True, choices=TASK_NAMES, help="the task")
     ev.add_argument("--policy", required=True, help="export folder (model.safetensors + config.json)")
     ev.add_argument("--mode", choices=["admittance", "position"], default="admittance",
                     help="position = the paper's 'w/o FC' ablation for an AdmitDiff policy")
-    ev.add_argument("--trials", type=int, default=20)
-    ev.add_argument("--workers", type=int, default=1, help="parallel envs (ParallelEnv)")
+    ev.add_argument("--trials", type=_count(1), default=20, help="evaluation episodes")
+    ev.add_argument("--workers", type=_count(1), default=1, help="parallel envs (ParallelEnv)")
     ev.add_argument("--video", action="store_true", help="write global-camera mp4s of the first episode per env")
-    ev.add_argument("--seed", type=int, default=0, help="evaluation seed (world seeds are drawn from it, >= 1e6)")
-    ev.add_argument("--out", default=None, help="results folder (default results/<task>_<method>)")
+    ev.add_argument("--seed", type=_count(0), default=0, help="evaluation seed (world seeds are drawn from it, >= 1e6)")
+    ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>)")
     ev.set_defaults(func=_cmd_eval)
 
-    rp = sub.add_parser("report", help="Markdown report (tables, plots, videos) over results folders")
+    rp = _sub(sub, "report", "Markdown report (tables, plots, videos) over results folders")
     rp.add_argument("runs", nargs="+", help="results folders (one run each, or a folder of runs)")
-    rp.add_argument("--out", default="results/report")
+    rp.add_argument("--out", default="results/report", help="report folder")
     rp.set_defaults(func=_cmd_report)
 
-    tp = sub.add_parser("teleop", help="teleoperate the simulated robot (keyboard, spacemouse, replay:<file>) and record")
-    tp.add_argument("--task", required=True)
+    tp = _sub(sub, "teleop", "teleoperate the simulated robot (keyboard, spacemouse, replay:<file>) and record")
+    tp.add_argument("--task", required=True, choices=TASK_NAMES, help="the task")
     tp.add_argument("--device", default="keyboard", help="keyboard | spacemouse | replay:<file> | t265 | leap | t265+leap")
     tp.add_argument("--record", default=None, help="demonstration store folder to append the episode to (e.g. data/<task>)")
-    tp.add_argument("--seed", type=int, default=0, help="world seed of the episode")
-    tp.add_argument("--seconds", type=float, default=None, help="episode time limit (default: the task's)")
+    tp.add_argument("--seed", type=_count(0), default=0, help="world seed of the episode")
+    tp.add_argument("--seconds", type=_positive_float, default=None, help="episode time limit (default: the task's)")
     tp.add_argument("--haptics", default=None, help="serial port of the vibration-motor controller (pyserial URL)")
-    tp.add_argument("--image-size", type=int, default=0, help="also record camera images at this size (0: none)")
+    tp.add_argument("--image-size", type=_count(0), default=0, help="also record camera images at this size (0: none)")
     tp.set_defaults(func=_cmd_teleop)
 
-    dm = sub.add_parser("demo", help="the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
+
+def _add_demo_command(sub) -> None:
+    from admitdiff.pipeline import PRESETS  # light: imports only admitdiff.keys at module level
+
+    dm = _sub(sub, "demo", "the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
     dm.add_argument("--preset", choices=sorted(PRESETS), default="demo",
                     help="demo: ~16 min on 2 CPU cores; smoke: a minute (tests); study: 50 demos / 20 trials "
                          "(tools/reproduce.py); long: the study with 3x the teacher and DP steps; full: larger "
                          "networks, longer training")
-    dm.add_argument("--task", default="drawer")
-    dm.add_argument("--trials", type=int, default=None, help="evaluation episodes per method (preset default)")
-    dm.add_argument("--workers", type=int, default=None)
-    dm.add_argument("--out", default=None, help="study folder (default runs/<preset>); reruns resume")
+    dm.add_argument("--task", default="drawer", choices=TASK_NAMES, help="the task")
+    dm.add_argument("--trials", type=_count(1), default=None, help="evaluation episodes per method (default: the preset's)")
+    dm.add_argument("--workers", type=_count(1), default=None, help="collection and evaluation processes (default: the preset's)")
+    dm.add_argument("--out", default=None, help="study folder (default: runs/<preset>); reruns resume")
     dm.set_defaults(func=_cmd_demo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from admitdiff import keys
+
+    assert TASK_NAMES == keys.TASKS, "cli.TASK_NAMES must list keys.TASKS"
+    p = _Parser(prog="admitdiff", description=DESCRIPTION, formatter_class=_Help)
+    p.add_argument("--version", action="version", version=f"admitdiff {__version__}")
+    p.add_argument("--debug", action="store_true", help="show the traceback of a user error too")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+    for name, what in LIGHTNING_COMMANDS.items():  # listed for --help; handled by LightningCLI in main()
+        sub.add_parser(name, help=f"{what} (LightningCLI): admitdiff {name} -c conf/experiment/<task>_<method>.yaml "
+                                  "[--print_config] [overrides]; admitdiff {name} --help for its options", add_help=False)
+    _add_demo_command(sub)
+    _add_sim_commands(sub)
+    _add_eval_commands(sub)
     return p
 
 
-LIGHTNING_COMMANDS = ("fit", "validate", "test")
+LIGHTNING_COMMANDS = {"fit": "train a policy", "validate": "the validation loss of a checkpoint",
+                      "test": "the test loss of a checkpoint"}
+
+
+def _one_line(e: BaseException) -> str:
+    return "; ".join(line.strip() for line in str(e).splitlines() if line.strip()) or type(e).__name__
+
+
+def _run_lightning(argv: list[str]) -> int:
+    """LightningCLI owns fit/validate/test (YAML configs in conf/, --print_config, overrides). It is handed the
+    arguments alone: sys.argv is cleared meanwhile, so it does not warn about getting both."""
+    from admitdiff.training.cli import cli_main
+
+    saved = sys.argv
+    sys.argv = saved[:1]
+    try:
+        cli_main(list(argv))
+    finally:
+        sys.argv = saved
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] in LIGHTNING_COMMANDS:
-        # LightningCLI owns these (YAML configs in conf/, --print_config, overrides): hand it the arguments
-        from admitdiff.training.cli import cli_main
-
-        cli_main(list(argv))
-        return 0
-    args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv[:1] or os.environ.get("ADMITDIFF_DEBUG") == "1"
+    if argv[:1] == ["--debug"]:
+        argv = argv[1:]
+    command = argv[0] if argv else None
+    try:
+        if command in LIGHTNING_COMMANDS:
+            return _run_lightning(argv)
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except UserError as e:
+        if debug:
+            raise
+        print(f"admitdiff{' ' + command if command else ''}: error: {_one_line(e)}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("admitdiff: interrupted (a rerun resumes)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

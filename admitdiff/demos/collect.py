@@ -41,15 +41,16 @@ class CollectConfig:
 
     def __post_init__(self) -> None:
         from admitdiff import keys
+        from admitdiff.errors import UserError
 
         if self.task not in keys.TASKS:
-            raise ValueError(f"collect: unknown task {self.task!r}; choices are {list(keys.TASKS)}")
+            raise UserError(f"collect: unknown task {self.task!r}; choices are {list(keys.TASKS)}")
         if self.episodes < 1:
-            raise ValueError(f"collect: episodes must be >= 1, got {self.episodes}")
+            raise UserError(f"collect: episodes must be >= 1, got {self.episodes}")
         if self.workers < 1:
-            raise ValueError(f"collect: workers must be >= 1, got {self.workers}")
+            raise UserError(f"collect: workers must be >= 1, got {self.workers}")
         if not (0 <= self.seed and self.seed + 10 * self.episodes < EVAL_SEED_BASE):
-            raise ValueError(f"collect: seeds must stay in [0, {EVAL_SEED_BASE}) (evaluation seeds start there)")
+            raise UserError(f"collect: seeds must stay in [0, {EVAL_SEED_BASE}) (evaluation seeds start there)")
         if self.out is None:
             self.out = str(Path("data") / self.task)
 
@@ -94,7 +95,9 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     from tqdm import tqdm
 
     from admitdiff.data import EpisodeStore
+    from admitdiff.sim.tasks.base import load_task_config
 
+    load_task_config(cfg.task)   # a bad task YAML is refused before the store is created
     store = EpisodeStore.open_or_create(cfg.out, cfg.task)
     have = store.num_episodes
     done_seeds = store.completed_seeds()

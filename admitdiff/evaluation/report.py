@@ -217,16 +217,8 @@ def check_targets(cells) -> list[str]:
     return notes
 
 
-def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_per_cell: int | None = None,
-                    copy_videos: bool = False, link_prefix: str = "") -> str:
-    """The report's Markdown text; its plots are written to ``out_dir``.
-
-    Links point into ``out_dir`` (relative to it), each preceded by ``link_prefix`` (the path from wherever the
-    text will live to ``out_dir``, e.g. ``"media/study/"``). ``copy_videos`` copies the linked videos into
-    ``out_dir/videos`` (so the folder is self-contained); ``videos_per_cell`` links at most that many videos
-    per (task, method)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def find_runs(run_dirs: list[str | Path]) -> tuple[list[RunResults], list[str]]:
+    """The evaluation runs under ``run_dirs`` (each one run, or a folder of runs) and the problems met."""
     runs, problems = [], []
     for d in run_dirs:
         p = Path(d)
@@ -240,6 +232,20 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
             problems.extend(r.problems)
             if r.rows or r.meta:
                 runs.append(r)
+    return runs, problems
+
+
+def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_per_cell: int | None = None,
+                    copy_videos: bool = False, link_prefix: str = "") -> str:
+    """The report's Markdown text; its plots are written to ``out_dir``.
+
+    Links point into ``out_dir`` (relative to it), each preceded by ``link_prefix`` (the path from wherever the
+    text will live to ``out_dir``, e.g. ``"media/study/"``). ``copy_videos`` copies the linked videos into
+    ``out_dir/videos`` (so the folder is self-contained); ``videos_per_cell`` links at most that many videos
+    per (task, method)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, problems = find_runs(run_dirs)
     cells = _cells(runs)
     md = ["# admitdiff evaluation report", ""]
     md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), ""]

@@ -27,6 +27,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from admitdiff import keys
+from admitdiff.errors import UserError
 from admitdiff.envs.base import EPISODE_SEED, EPISODE_SEED_MIN, TRACE_KEYS
 from admitdiff.evaluation.metrics import episode_metrics
 from admitdiff.evaluation.results import atomic_write_json, summarize, write_episodes_csv, write_traces
@@ -140,10 +141,13 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     from admitdiff.training.export import check_compatible, load_policy, read_export_config
 
     if task not in keys.TASKS:
-        raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
+        raise UserError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
     if trials < 1 or workers < 1:
-        raise ValueError(f"trials and workers must be >= 1, got {trials} and {workers}")
+        raise UserError(f"trials and workers must be >= 1, got {trials} and {workers}")
     policy_dir = Path(policy_dir)
+    if not (policy_dir / "config.json").is_file():
+        raise UserError(f"policy {policy_dir}: not a policy export (no config.json there); give the export folder "
+                        "a training run wrote, <run_dir>/export")
     export_cfg = read_export_config(policy_dir)
     policy = load_policy(policy_dir)
     spec = policy.config.obs_spec()
@@ -154,8 +158,11 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     factory = functools.partial(_make_env, task, mode, env_cams, image_size)
     probe = factory()
     env_spec = {k: tuple(v.shape) for k, v in probe.observation_spec.items()}
-    check_compatible(export_cfg, task, env_spec)  # refuses another task, observation set or action layout
     probe.close()
+    try:  # refuses another task, observation set or action layout, before any episode or results folder
+        check_compatible(export_cfg, task, env_spec)
+    except ValueError as e:
+        raise UserError(f"policy {policy_dir} cannot run on task {task!r}: {e}") from e
     method = method_label(export_cfg, mode)
     run = Path(out) if out else Path("results") / f"{task}_{method}"
     run.mkdir(parents=True, exist_ok=True)

@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from admitdiff import keys
+from admitdiff.errors import UserError
 from admitdiff.sim.robot import RobotConfig
 from admitdiff.sim.scene import SceneConfig
 from admitdiff.sim.simulator import RobotSim
@@ -62,18 +63,39 @@ class TaskConfig:
 
     @classmethod
     def load(cls, name: str, path: str | Path | None = None, **overrides: Any) -> "TaskConfig":
+        """Read ``conf/task/<name>.yaml`` (or ``path``); a bad file or field raises :class:`UserError` naming
+        the file and the field."""
         if name not in keys.TASKS:
-            raise ValueError(f"unknown task {name!r}; choices are {list(keys.TASKS)}")
+            raise UserError(f"unknown task {name!r}; choices are {list(keys.TASKS)}")
         path = Path(path) if path else CONF_DIR / f"{name}.yaml"
         if not path.is_file():
-            raise FileNotFoundError(f"task config {path} not found")
-        raw = yaml.safe_load(path.read_text()) or {}
+            raise UserError(f"task config {path} not found")
+        try:
+            raw = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise UserError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from e
+        if not isinstance(raw, dict):
+            raise UserError(f"{path}: expected a mapping of fields, got {type(raw).__name__}")
         unknown = set(raw) - {f.name for f in cls.__dataclass_fields__.values()}
         if unknown:
-            raise ValueError(f"{path}: unknown field(s) {sorted(unknown)}")
+            raise UserError(f"{path}: unknown field(s) {sorted(unknown)}")
         raw.update(overrides)
         raw.setdefault("name", name)
-        return cls(**raw)
+        try:
+            return cls(**raw)
+        except (TypeError, ValueError) as e:
+            raise UserError(f"{path}: {e}") from e
+
+
+def load_task_config(name: str, path: str | Path | None = None) -> TaskConfig:
+    """:meth:`TaskConfig.load` plus the task's own check of its ``params`` (no MuJoCo model is built), so a
+    command can refuse a bad task YAML before it writes anything."""
+    cfg = TaskConfig.load(name, path)
+    try:
+        task_class(name)(cfg)
+    except (TypeError, ValueError) as e:
+        raise UserError(f"{path or CONF_DIR / f'{name}.yaml'}: {e}") from e
+    return cfg
 
     def admittance_config(self):
         from admitdiff.control.admittance import AdmittanceConfig
