@@ -86,6 +86,15 @@ class TaskConfig:
         except (TypeError, ValueError) as e:
             raise UserError(f"{path}: {e}") from e
 
+    def admittance_config(self):
+        from admitdiff.control.admittance import AdmittanceConfig
+
+        return AdmittanceConfig.from_dict(self.admittance)
+
+    def sample(self, rng: np.random.Generator) -> dict[str, float]:
+        """One draw of every randomized parameter (uniform in its range)."""
+        return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in sorted(self.randomization.items())}
+
 
 def load_task_config(name: str, path: str | Path | None = None) -> TaskConfig:
     """:meth:`TaskConfig.load` plus the task's own check of its ``params`` (no MuJoCo model is built), so a
@@ -96,15 +105,6 @@ def load_task_config(name: str, path: str | Path | None = None) -> TaskConfig:
     except (TypeError, ValueError) as e:
         raise UserError(f"{path or CONF_DIR / f'{name}.yaml'}: {e}") from e
     return cfg
-
-    def admittance_config(self):
-        from admitdiff.control.admittance import AdmittanceConfig
-
-        return AdmittanceConfig.from_dict(self.admittance)
-
-    def sample(self, rng: np.random.Generator) -> dict[str, float]:
-        """One draw of every randomized parameter (uniform in its range)."""
-        return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in sorted(self.randomization.items())}
 
 
 class Task(ABC):
