@@ -152,6 +152,19 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_dataset(args: argparse.Namespace) -> int:
+    from admitdiff.data import lerobot  # needs the extra admitdiff[lerobot]; says so when missing
+
+    if args.action == "export":
+        out = lerobot.export_lerobot(args.src, args.dst, repo_id=args.repo_id, include_failed=args.include_failed,
+                                     overwrite=args.overwrite)
+        print(f"LeRobot dataset written to {out}")
+    else:
+        store = lerobot.import_lerobot(args.src, args.dst, task=args.task, require_force=not args.no_force)
+        print(f"{store.num_episodes} episodes imported into {args.dst}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     import dataclasses
     import json
@@ -243,6 +256,28 @@ def _add_eval_commands(sub) -> None:
     tp.set_defaults(func=_cmd_teleop)
 
 
+def _add_dataset_command(sub) -> None:
+    ds = _sub(sub, "dataset", "convert demonstration stores to and from other formats (LeRobot v3 datasets)")
+    act = ds.add_subparsers(dest="action", required=True, metavar="ACTION", parser_class=_Parser)
+    ex = act.add_parser("export", help="an episode store -> a LeRobot dataset", formatter_class=_Help,
+                        description="Write an episode store as a LeRobotDataset (v3 layout: parquet, mp4, meta/).")
+    ex.add_argument("src", metavar="STORE", help="episode store folder (e.g. data/drawer)")
+    ex.add_argument("dst", metavar="OUT", help="dataset folder to create")
+    ex.add_argument("--repo-id", default=None, help="dataset repo id written into meta/ (default: admitdiff/<task>)")
+    ex.add_argument("--include-failed", action="store_true", help="also export failed demonstrations")
+    ex.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    im = act.add_parser("import", help="a LeRobot dataset -> an episode store", formatter_class=_Help,
+                        description="Read a LeRobotDataset (admitdiff's or another's) into a new episode store.")
+    im.add_argument("src", metavar="DIR", help="LeRobot dataset folder (holds meta/info.json)")
+    im.add_argument("dst", metavar="STORE", help="episode store folder to create")
+    im.add_argument("--task", default=None, choices=TASK_NAMES, help="the task (default: the dataset's own)")
+    im.add_argument("--no-force", action="store_true",
+                    help="accept a dataset without observation.wrench (zeros; only force-blind methods: DP, CP)")
+    for p in (ex, im):
+        p.add_argument("--format", choices=["lerobot"], default="lerobot", help="the other format")
+    ds.set_defaults(func=_cmd_dataset)
+
+
 def _add_demo_command(sub) -> None:
     from admitdiff.pipeline import PRESETS  # light: imports only admitdiff.keys at module level
 
@@ -272,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo_command(sub)
     _add_sim_commands(sub)
     _add_eval_commands(sub)
+    _add_dataset_command(sub)
     return p
 
 
