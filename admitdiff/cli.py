@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from admitdiff import __version__
 from admitdiff.errors import EXIT_USER_ERROR, UserError
@@ -121,9 +122,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     from admitdiff.evaluation.rollout import evaluate
 
+    from admitdiff.evaluation.tracking import log_evaluation
+
     summary = evaluate(args.task, args.policy, mode=args.mode, trials=args.trials, workers=args.workers,
                        video=args.video, out=args.out, seed=args.seed)
+    out = Path(args.out or Path("results") / f"{summary['task']}_{summary['method']}")
+    tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
     print(json.dumps(summary, indent=2))
+    if tracked:
+        print(f"logged to {args.log}: {tracked}")
     return 0
 
 
@@ -186,6 +193,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print("\n## Success rate" + table)
     print(json.dumps({"timings_s": res["timings"], "wall_s": round(time.perf_counter() - t0, 1)}, indent=2))
     print(f"report: {res['report']}")
+    from admitdiff.evaluation.tracking import log_evaluation
+
+    tracked = log_evaluation([res["results"]], backend=preset.logger, save_dir=Path(out) / "tracking",
+                             name=f"{preset.name}_{args.task}")
+    print(f"evaluation logged to {preset.logger}: {tracked}")
     return 0
 
 
@@ -238,6 +250,9 @@ def _add_eval_commands(sub) -> None:
     ev.add_argument("--video", action="store_true", help="write global-camera mp4s of the first episode per env")
     ev.add_argument("--seed", type=_count(0), default=0, help="evaluation seed (world seeds are drawn from it, >= 1e6)")
     ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>)")
+    ev.add_argument("--log", choices=["wandb", "tensorboard", "csv", "none"], default="wandb",
+                    help="tracking backend for the cell's success, forces, plots and a video, in <out>/tracking "
+                         "(wandb offline unless WANDB_MODE=online)")
     ev.set_defaults(func=_cmd_eval)
 
     rp = _sub(sub, "report", "Markdown report (tables, plots, videos) over results folders")

@@ -35,17 +35,25 @@ def exported(tmp_path_factory):
 
 def _eval(policy_dir, out, *extra):
     cmd = [sys.executable, "-m", "admitdiff.cli", "eval", "--task", "drawer", "--policy", str(policy_dir),
-           "--trials", "2", "--out", str(out), *extra]
+           "--trials", "2", "--out", str(out), *extra, *(() if "--log" in extra else ("--log", "none"))]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
 
 
 def test_eval_writes_results(exported, monkeypatch):
     root, pol = exported
     # short episodes: the env's time limit comes from the task config; cap it for the test
-    res = _eval(pol["admitdiff"], root / "res_adm", "--mode", "admittance")
+    res = _eval(pol["admitdiff"], root / "res_adm", "--mode", "admittance", "--log", "tensorboard")
     assert res.returncode == 0, res.stderr[-3000:]
     summary = json.loads((root / "res_adm" / "summary.json").read_text())
     assert summary["trials"] == 2 and summary["method"] == "admitdiff"
+    # the dashboard holds the cell's success and its plots (read back with TensorBoard's own reader)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(root / "res_adm" / "tracking" / "tensorboard" / "res_adm"), size_guidance={"images": 0})
+    ea.Reload()
+    (ev,) = ea.Scalars("eval/drawer/admitdiff/success_rate")
+    assert ev.value == pytest.approx(summary["success_rate"])
+    assert "eval/force_boxes" in ea.Tags()["images"]
     meta = json.loads((root / "res_adm" / "meta.json").read_text())
     assert all(s >= 1_000_000 for s in meta["episode_seeds"])  # no training seed reused
     assert (root / "res_adm" / "episodes.csv").read_text().count("\n") == 3
@@ -57,8 +65,8 @@ def test_wo_fc_label_and_incompatible_policy(exported):
     res = _eval(pol["admitdiff"], root / "res_wo", "--mode", "position", "--trials", "1")
     assert res.returncode == 0, res.stderr[-3000:]
     assert json.loads((root / "res_wo" / "summary.json").read_text())["method"] == "admitdiff_wo_fc"
-    cfg = json.loads((pol["dp"] / "config.json").read_text())
-    cfg["task"] = cfg["policy_config"]["task"] = "door"
-    (pol["dp"] / "config.json").write_text(json.dumps(cfg))
-    res = _eval(pol["dp"], root / "res_bad")
-    assert res.returncode != 0 and "task" in res.stderr and "door" in res.stderr
+    # a drawer policy on the door: refused before any episode, nothing written
+    res = subprocess.run([sys.executable, "-m", "admitdiff", "eval", "--task", "door", "--policy", str(pol["dp"]),
+                          "--out", str(root / "res_bad")], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 2 and "task" in res.stderr and "door" in res.stderr, res.stderr[-3000:]
+    assert not (root / "res_bad").exists()
