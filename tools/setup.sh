@@ -34,7 +34,7 @@ if [ ! -f "$VENV/.complete" ]; then
   rm -rf "$VENV"
   mkdir -p "$CACHE"
   "$PY" -m venv "$VENV"
-  "$VENV/bin/python" -m pip install -q pip==26.3.1 setuptools==84.2.1 wheel==0.48.0   # the build tools, pinned too
+  "$VENV/bin/python" -m pip install -q pip==26.3.1 setuptools==80.10.2 wheel==0.48.0   # the build tools, pinned too
   "$VENV/bin/python" -m pip install -q -r "$ADMITDIFF_ROOT/requirements.txt"
   touch "$VENV/.complete"
 fi
