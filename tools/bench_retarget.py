@@ -1,22 +1,29 @@
 """Benchmark the LEAP vector retargeter at batch 1: latency per frame and accuracy. Prints one JSON object.
 
-A smooth random joint trajectory (cosine blends between random key poses, 0.2 rad inside the limits) is
-turned into human landmarks by the hand's own kinematics scaled by 1/alpha (v = f(q_true) / alpha),
-optionally with tracking noise, and streamed through ``VectorRetargeter.retarget`` one frame at a time
-(warm-started, the default config). Reported:
+Two inputs (``admitdiff.teleop.retarget_eval``), each streamed through ``VectorRetargeter.retarget`` one frame
+at a time (warm-started, the default config, one torch/numba thread):
 
-    latency_ms_p50 / p90     wall time per warm frame (the first, cold frame is reported apart)
-    vector_error_mm_mean     mean || f_i(q) - alpha v_i || over the configured vectors
-    fingertip_error_mm_mean  mean distance of the 4 retargeted fingertips from the true ones (palm frame)
+    human   the human hand model (adult link lengths, MediaPipe's 21 landmarks, human joint couplings) moving
+            smoothly through the task grasps (open, flat, power, fist, hook, pinch, tripod), seen by a moving
+            camera with 1-2 mm landmark noise; alpha calibrated from 2 s of open hand first, as in teleop
+    robot   the LEAP hand's own keypoints along random smooth joint trajectories, through 1/alpha (the easy
+            case the earlier version of this benchmark measured), optionally noisy
 
-    python tools/bench_retarget.py [--frames 300] [--noise-mm 0] [--seed 0]
+Per row: latency_ms p50/p90/p99 of the warm frames (the first, cold frame apart) and the LM iterations run per
+frame (restarts included: the tail without the machine's noise), fingertip error after a rigid alignment (mm),
+pinch-distance error where the human thumb-finger gap is under 40 mm, joint jerk (rad/s^3), mean vector
+error, the paper's objective, restarts tried/accepted; plus the load average while it ran and a noise floor:
+p90/p50 of one frame retargeted over and over (constant work), timed the same way. The machine is shared:
+compare rows of one run, or use tools/bench_retarget_dex.py, which interleaves.
+
+    python tools/bench_retarget.py [--input human|robot|both] [--frames 600] [--seed 0] [--noise-mm 0]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
+import os
 import platform
 import time
 
@@ -24,54 +31,92 @@ import numpy as np
 import torch
 
 
+def run_ours(case, config=None):
+    """Stream ``case`` through a fresh VectorRetargeter; returns (q (T, 16), seconds per frame (T,), rt);
+    ``rt.work`` gets the LM iterations run per frame (T,)."""
+    from admitdiff.teleop.retarget import RetargetConfig, VectorRetargeter
+    cfg = config or RetargetConfig()
+    cfg.alpha = case.alpha
+    rt = VectorRetargeter(cfg)
+    rt.reset()
+    qs, ts, work = [], [], []
+    for lm in case.landmarks:
+        t0 = time.perf_counter()
+        res = rt.retarget(lm)
+        ts.append(time.perf_counter() - t0)
+        qs.append(res.q.numpy())
+        work.append(res.work)
+    rt.work = np.asarray(work)
+    return np.stack(qs), np.asarray(ts), rt
+
+
+def work_stats(work) -> dict:
+    """p50 / p90 of the LM iterations run per frame (restarts included): the tail without machine noise."""
+    p50, p90 = np.percentile(work, 50), np.percentile(work, 90)
+    return {"lm_iterations_p50": float(p50), "lm_iterations_p90": float(p90),
+            "lm_iterations_max": int(np.max(work)), "lm_iterations_p90_over_p50": round(float(p90 / p50), 3)}
+
+
+def row(case, q, times, rt) -> dict:
+    """One JSON row: latency, accuracy (retarget_eval.evaluate), restarts."""
+    from admitdiff.teleop.retarget_eval import evaluate, percentiles_ms
+    v, _ = rt.human_vectors(case.landmarks)
+    acc = evaluate(q, case, rt.kin, beta=rt.config.beta, targets=case.alpha * v.numpy(),
+                   robot_vectors=lambda x: rt.robot_vectors(x).numpy())
+    lat = percentiles_ms(times[1:])
+    out = {"input": case.name, "frames": len(q), "alpha": round(case.alpha, 4),
+           **{f"latency_ms_{k}": v for k, v in lat.items()},
+           "p90_over_p50": round(lat["p90"] / lat["p50"], 3),
+           "latency_ms_cold_first_frame": round(1e3 * times[0], 3),
+           **work_stats(rt.work[1:]),
+           **{k: round(v, 4) if isinstance(v, float) else v for k, v in acc.items()},
+           "restarts_tried": rt.escape_tries, "restarts_accepted": rt.escapes}
+    if case.info:
+        out.update({k: v for k, v in case.info.items() if k != "poses"})
+    return out
+
+
+def noise_floor(case, n: int = 600) -> float:
+    """p90/p50 of retargeting the same frame ``n`` times (constant work: what the machine adds)."""
+    from admitdiff.teleop.retarget import RetargetConfig, VectorRetargeter
+    rt = VectorRetargeter(RetargetConfig(alpha=case.alpha))
+    rt.reset()
+    lm = case.landmarks[len(case.landmarks) // 2]
+    rt.retarget(lm)
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        rt.retarget(lm)
+        ts.append(time.perf_counter() - t0)
+    return round(float(np.percentile(ts, 90) / np.percentile(ts, 50)), 3)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--frames-per-key", type=int, default=30, help="frames between random key poses (30 = 1 s at 30 Hz)")
-    ap.add_argument("--noise-mm", type=float, default=0.0, help="Gaussian landmark noise, mm")
+    ap.add_argument("--input", choices=("human", "robot", "both"), default="both")
+    ap.add_argument("--frames", type=int, default=600, help="scored frames per input (30 Hz)")
+    ap.add_argument("--noise-mm", type=float, default=0.0, help="robot input: Gaussian landmark noise, mm")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     torch.set_num_threads(1)
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-    from admitdiff.teleop.retarget import LeapHandKinematics, VectorRetargeter
+    from admitdiff.teleop.retarget import LeapHandKinematics
+    from admitdiff.teleop.retarget_eval import human_case, robot_case
 
-    rt = VectorRetargeter()
-    tip_kin = LeapHandKinematics(points=("if", "mf", "rf", "th"))
-    g = torch.Generator().manual_seed(args.seed)
-    n_keys = math.ceil(args.frames / args.frames_per_key) + 1
-    keyq = rt.kin.random_q(n_keys, g, margin=0.2)
-    seq = []
-    for k in range(n_keys - 1):
-        for f in range(args.frames_per_key):
-            w = 0.5 - 0.5 * math.cos(math.pi * f / args.frames_per_key)
-            seq.append(keyq[k] * (1 - w) + keyq[k + 1] * w)
-    q_true = torch.stack(seq[:args.frames])                                   # (T, 16)
-    lm = rt.kin.landmarks(q_true) / rt.config.alpha                            # (T, 21, 3)
-    lm = lm + args.noise_mm * 1e-3 * torch.randn(lm.shape, generator=g, dtype=lm.dtype)
-
-    rt.reset()
-    times, verr, iters, q_out = [], [], [], []
-    for t in range(lm.shape[0]):
-        t0 = time.perf_counter()
-        res = rt.retarget(lm[t])
-        times.append(time.perf_counter() - t0)
-        verr.append(float(res.vector_error[0]))
-        iters.append(res.iterations)
-        q_out.append(res.q)
-    q_out = torch.stack(q_out)
-    tip_err = torch.linalg.vector_norm(tip_kin.points(q_out) - tip_kin.points(q_true), dim=-1)  # (T, 4) m
-    warm = np.asarray(times[1:]) * 1e3
-    print(json.dumps({
-        "frames": int(lm.shape[0]), "batch": 1, "torch_threads": torch.get_num_threads(),
-        "noise_mm": args.noise_mm, "alpha": rt.config.alpha, "beta": rt.config.beta,
-        "latency_ms_p50": round(float(np.percentile(warm, 50)), 3),
-        "latency_ms_p90": round(float(np.percentile(warm, 90)), 3),
-        "latency_ms_cold_first_frame": round(times[0] * 1e3, 3),
-        "iterations_mean": round(float(np.mean(iters[1:])), 2),
-        "vector_error_mm_mean": round(float(np.mean(verr)) * 1e3, 3),
-        "fingertip_error_mm_mean": round(float(tip_err.mean()) * 1e3, 3),
-        "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
-    }))
+    kin = LeapHandKinematics()
+    cases = []
+    if args.input in ("human", "both"):
+        cases.append(human_case(kin, frames=args.frames, seed=args.seed))
+    if args.input in ("robot", "both"):
+        cases.append(robot_case(kin, frames=args.frames, seed=args.seed, noise_mm=args.noise_mm))
+    load0 = os.getloadavg()
+    rows = [row(c, *run_ours(c)) for c in cases]
+    print(json.dumps({"rows": rows, "batch": 1, "torch_threads": torch.get_num_threads(),
+                      "noise_floor_p90_over_p50": noise_floor(cases[0]),
+                      "loadavg_1m_before_after": [round(load0[0], 2), round(os.getloadavg()[0], 2)],
+                      "cpu_count": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
+                      "torch": torch.__version__}, indent=1))
 
 
 if __name__ == "__main__":

@@ -8,6 +8,10 @@ contact with the task's gains, and the operator regulates force through the vibr
 paper's system. Headless, the feedback is a terminal force gauge; with ``--haptics PORT`` it also goes to
 the vibration-motor controller.
 
+Hand landmarks (Leap Motion, or a replay that has them) are retargeted at a scale measured from the operator:
+for the first 2 s of tracked open hand the fingers hold while ``TeleopSession`` calibrates alpha (message on
+the terminal; ``hand_scale`` in the summary), see :mod:`admitdiff.teleop.calibrate`.
+
 With ``--record DIR`` the episode is written to the same demonstration store as ``admitdiff collect``
 (observations, the reached-pose/finger/filtered-force label, the commanded point), so teleoperated and
 scripted demonstrations train alike. The simulator is imported only here, not by ``admitdiff.teleop``.
@@ -32,6 +36,16 @@ def force_gauge(force_n: float, width: int = 30, max_n: float = GAUGE_MAX_N) -> 
     return f"|{'#' * n}{'-' * (width - n)}| {force_n:5.1f} N"
 
 
+def _report_calibration(info: dict, out, seen: set) -> None:
+    """Tell the operator when to hold the hand open, and what scale came out (once per calibration)."""
+    if info.get("calibrating") and "start" not in seen:
+        seen.add("start")
+        print("\nhand scale: hold your hand open, fingers straight and together, for 2 s", file=out, flush=True)
+    elif "calibration" in info:
+        seen.discard("start")
+        print(f"\nhand scale: {info['calibration']}", file=out, flush=True)
+
+
 def run_teleop(task: str, device: str, *, record: str | None = None, seed: int = 0, max_seconds: float | None = None,
                haptics_port: str | None = None, images: bool = False, gauge: bool = True, stream=None) -> dict:
     """Run one teleoperated episode; returns a summary (and the episode index when recorded)."""
@@ -40,7 +54,7 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
     from admitdiff.sim.tasks.base import TaskSim
     from admitdiff.teleop.devices import open_device
     from admitdiff.teleop.haptics import HapticsConfig, HapticsSender
-    from admitdiff.teleop.session import TeleopSession
+    from admitdiff.teleop.session import TeleopConfig, TeleopSession
 
     if task not in keys.TASKS:
         raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
@@ -52,20 +66,21 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
     sim = TaskSim(task, render=images, cameras=None if images else ())
     params = sim.reset(seed=seed)
     ex = Executor(sim, sim.task.cfg.admittance_config(), "admittance")
-    session = TeleopSession(dev, haptics=haptics)
+    session = TeleopSession(dev, haptics=haptics, config=TeleopConfig(calibrate_scale=True))
     r = sim.robot
     session.start(r.ee_pos().copy(), r.ee_quat().copy(), r.fingers())
     limit = sim.time_limit if max_seconds is None else float(max_seconds)
     out = stream or sys.stderr
     rows: dict[str, list] = {}
     obs = observe(sim, images)
-    steps, warned = 0, False
+    steps, warned, seen = 0, False, set()
     t0 = time.perf_counter()
     try:
         while steps * keys.POLICY_DT < limit:
             cmd = session.step(r.ee_pos().copy(), r.ee_quat().copy(), r.wrench()[:3], keys.POLICY_DT)
             if cmd.quit:
                 break
+            _report_calibration(cmd.info, out, seen)
             point = cmd.action(force_d=np.zeros(3))
             ex.execute(point)
             steps += 1
@@ -90,7 +105,7 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
             haptics.close()
     success = sim.success()
     summary = {"task": task, "device": device, "seed": seed, "steps": steps, "success": bool(success),
-               "wall_s": round(time.perf_counter() - t0, 2)}
+               "wall_s": round(time.perf_counter() - t0, 2), "hand_scale": session.hand_scale}
     if record and steps:
         import torch
 

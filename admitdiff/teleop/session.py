@@ -15,6 +15,13 @@ passes the robot's CURRENT EE pose (world frame) and the measured wrist force (w
 Clutch (button ``clutch``): rising edge engages the wrist mapping anchored at the current robot pose,
 falling edge holds the target. With ``fingers_follow_clutch`` the fingers also hold while disengaged.
 Calibrate (button ``calibrate``): captures ``R_cal`` with the operator's hand aligned with the robot hand.
+
+Hand scale (``TeleopConfig.calibrate_scale``, on in ``admitdiff teleop``): the first tracked hand landmarks are
+not retargeted; for ``scale_calibration.seconds`` of open-hand frames the fingers hold (``info["calibrating"]``)
+while :class:`~admitdiff.teleop.calibrate.ScaleCalibrator` measures the retargeting scale alpha from the
+operator's open hand, then the retargeter uses it (``info["hand_scale"]``, :attr:`TeleopSession.hand_scale`).
+If no open hand is seen within the timeout the previous scale is kept (``info["calibration"]`` says why). A
+rising edge of ``calibrate`` starts a new scale calibration too (hold the hand open and flat while pressing).
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from admitdiff import geometry as geo
 from admitdiff import keys
 from admitdiff.teleop.devices import (BUTTON_CALIBRATE, BUTTON_CLUTCH, BUTTON_QUIT, DeviceReading,
                                       TeleopDevice, grasp_preset)
+from admitdiff.teleop.calibrate import ScaleCalibrationConfig, ScaleCalibrator
 from admitdiff.teleop.haptics import ForceToIntensity, HapticsSender
 from admitdiff.teleop.wrist import WristMapper
 
@@ -41,6 +49,8 @@ class TeleopConfig:
     initial_preset: str = "open"          # finger targets before any hand data arrives
     fingers_follow_clutch: bool = True    # hold the fingers too while the clutch is out
     finger_max_speed: float = 8.0         # rad/s per joint on the commanded finger targets (math.inf: none)
+    calibrate_scale: bool = False         # measure alpha from the operator's open hand first (admitdiff teleop: on)
+    scale_calibration: ScaleCalibrationConfig = field(default_factory=ScaleCalibrationConfig)
 
     def __post_init__(self):
         grasp_preset(self.initial_preset)   # raises KeyError naming the choices
@@ -100,6 +110,10 @@ class TeleopSession:
         self._limits: tuple[np.ndarray, np.ndarray] | None = None
         self._last: TeleopCommand | None = None
         self.steps = 0
+        self.hand_scale: float | None = None         # alpha set by the scale calibration (None: not yet)
+        self._scale_cal: ScaleCalibrator | None = None
+        self._scale_pending = self.config.calibrate_scale
+        self._calibrate_held = False
 
     def _retargeter(self):
         if self.retargeter is None:
@@ -141,15 +155,25 @@ class TeleopSession:
             self.wrist.disengage()
         wt = self.wrist.update(r.wrist_pos, r.wrist_quat, dt)
 
+        pressed = bool(b.get(BUTTON_CALIBRATE))
+        if pressed and not self._calibrate_held and self.config.calibrate_scale:
+            self._scale_pending, self._scale_cal = True, None     # a new scale calibration
+        self._calibrate_held = pressed
+
         hand_tracking = True
         follow = wt.engaged or not self.config.fingers_follow_clutch
         goal = None
+        info: dict = {}
         if r.keypoints is not None:
             rt = self._retargeter()
-            res = rt.retarget(r.keypoints)            # keeps its own state even while the clutch is out
-            hand_tracking = bool(res.tracking[0])
-            if hand_tracking:
-                goal = res.q.numpy().astype(float)
+            if self._scale_pending:                   # fingers hold while the open hand is measured
+                hand_tracking = bool(np.isfinite(np.asarray(r.keypoints, dtype=float)).all())
+                info.update(self._calibrate_scale(rt, r.keypoints, dt))
+            else:
+                res = rt.retarget(r.keypoints)        # keeps its own state even while the clutch is out
+                hand_tracking = bool(res.tracking[0])
+                if hand_tracking:
+                    goal = res.q.numpy().astype(float)
         elif r.finger_targets is not None:
             goal = r.finger_targets
         if follow and goal is not None:
@@ -163,11 +187,26 @@ class TeleopSession:
         if self.haptics is not None:
             self.haptics.set_intensity(intensity)
         self.steps += 1
+        info.update(clamped=wt.clamped, speed_limited=wt.speed_limited, hand_scale=self.hand_scale)
+        info.setdefault("calibrating", False)
         cmd = TeleopCommand(wt.pos, wt.quat, self.fingers.copy(), intensity, wt.engaged, wt.tracking,
-                            hand_tracking, bool(b.get(BUTTON_QUIT, False)), r,
-                            {"clamped": wt.clamped, "speed_limited": wt.speed_limited})
+                            hand_tracking, bool(b.get(BUTTON_QUIT, False)), r, info)
         self._last = cmd
         return cmd
+
+    def _calibrate_scale(self, rt, keypoints, dt: float) -> dict:
+        """Feed one landmark frame to the scale calibration; on success set the retargeter's alpha."""
+        if self._scale_cal is None:
+            from admitdiff.teleop.calibrate import robot_open_reach
+            self._scale_cal = ScaleCalibrator(robot_open_reach(rt.kin), self.config.scale_calibration)
+        cal = self._scale_cal
+        if not cal.add(keypoints, dt):
+            return {"calibrating": True}
+        self._scale_pending, self._scale_cal = False, None
+        if cal.alpha is not None:
+            rt.set_alpha(cal.alpha)
+            self.hand_scale = cal.alpha
+        return {"calibrating": False, "calibration": cal.reason}
 
     def _hold(self, quit: bool, force_world) -> TeleopCommand:
         pos, quat = self.wrist.target
