@@ -1,7 +1,8 @@
 """The end-to-end study: collect -> train (AdmitDiff teacher + student, DP, CP teacher + student) -> evaluate the
 paper's four methods -> report. ``admitdiff demo`` runs it for one task on a small CPU budget;
 ``tools/reproduce.py`` runs it for all five tasks. Every stage is resumable: it is skipped when its output
-(a store with enough episodes, an export, a results folder with all its trials) is already there.
+(a store with enough episodes, an export, a results folder with all its trials) is already there, and a
+killed training continues from its last checkpoint (``<run_dir>/checkpoints/last.ckpt``).
 
 Training goes through the same LightningCLI entry as ``admitdiff fit`` with the per-task experiment YAML of
 ``conf/experiment/`` plus the overrides of a ``Preset`` (low-dimensional observations, model size, step
@@ -137,8 +138,8 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
     else:
         args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export"),
                  "--model.init_args.ctm.sample_sigmas", json.dumps(list(preset.student_sample_sigmas))]
-    if preset.logger == "csv":
-        args += ["--trainer.logger", "lightning.pytorch.loggers.CSVLogger", "--trainer.logger.save_dir", str(run_dir)]
+    if preset.logger == "csv":  # ours appends to a resumed run's metrics.csv (Lightning's deletes it)
+        args += ["--trainer.logger", "admitdiff.training.loggers.CSVLogger", "--trainer.logger.save_dir", str(run_dir)]
     elif preset.logger == "tensorboard":
         args += ["--trainer.logger", "lightning.pytorch.loggers.TensorBoardLogger",
                  "--trainer.logger.save_dir", str(run_dir)]
@@ -146,8 +147,18 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
 
 
 def _has_export(run_dir: Path) -> bool:
-    """A training run is finished once its policy export is written (config.json lands last)."""
-    return (run_dir / "export" / "config.json").is_file()
+    """A training run is finished once its policy export is complete (its manifest lands last)."""
+    from admitdiff.training.export import is_exported
+
+    return is_exported(run_dir / "export")
+
+
+def _resume_args(run_dir: Path) -> list[str]:
+    """``--ckpt_path last`` when a killed training left ``<run_dir>/checkpoints/last.ckpt``: the stage continues
+    from that step (and in the same tracking run) instead of training again from step 0."""
+    from admitdiff.training.resume import last_checkpoint
+
+    return ["--ckpt_path", "last"] if last_checkpoint(run_dir) is not None else []
 
 
 def _results_complete(path: Path, trials: int) -> bool:
@@ -216,9 +227,10 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
             run_dir = runs_root / run
             if _has_export(run_dir) or "train" not in stages:
                 continue
-            log(f"[{task}] training {run} ({preset.steps[run]} steps)")
+            resume_args = _resume_args(run_dir)
+            log(f"[{task}] training {run} ({preset.steps[run]} steps{', resuming' if resume_args else ''})")
             t0 = time.perf_counter()
-            cli_main(train_overrides(task, run, preset, store, run_dir, runs_root))
+            cli_main(train_overrides(task, run, preset, store, run_dir, runs_root) + resume_args)
             record(f"{task}/train/{run}", time.perf_counter() - t0)
         for method, (run, mode) in EVALS.items():
             out = results / f"{task}_{method}"

@@ -21,7 +21,7 @@ STD = 0.08
 SIGMA_DATA = 0.5
 HEADS = {"xy": slice(0, 2)}
 SIGMA_MIN, SIGMA_MAX = 0.002, 80.0
-WEIGHTING = "edm"    # the default EDMConfig.loss_weighting (EDM lambda(sigma) inside the pseudo-Huber)
+WEIGHTING = "edm"    # the default EDMConfig.loss_weighting (EDM lambda(sigma) on the L2)
 
 
 def sample_data(n: int, generator: torch.Generator) -> Tensor:
@@ -83,7 +83,7 @@ def teacher_denoiser(net: nn.Module):
 
 @functools.lru_cache(maxsize=1)
 def trained_teacher(steps: int = 1500, batch: int = 256) -> ToyNet:
-    """EDM teacher trained with the real EDM loss (pseudo-Huber, EDM weighting). Cached per session."""
+    """EDM teacher trained with the real EDM loss (weighted L2, EDM weighting). Cached per session."""
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
     net = ToyNet()

@@ -95,21 +95,31 @@ def test_pseudo_huber_closed_form_and_limits():
     assert math.isclose(float(per["b"][0]), math.sqrt(16 + c_head ** 2) - c_head, rel_tol=1e-6)
 
 
-def test_edm_loss_uses_lambda_inside_the_metric():
-    """With D = A_0 + delta the loss is sqrt(lambda(sigma) ||delta||^2 + c^2) - c for the sigma it drew."""
+def test_edm_loss_is_lambda_weighted_l2_per_head():
+    """With D = A_0 + delta the loss is EDM's lambda(sigma) ||delta||^2 over each head's block for the sigma it
+    drew (padded steps excluded); ``metric="pseudo_huber"`` is sqrt(lambda ||delta||^2 + c^2) - c."""
     g = torch.Generator().manual_seed(3)
-    x0 = torch.randn(256, 16, 2, generator=g)
-    delta = 1e-3 * torch.randn(256, 16, 2, generator=g)
-    heads = {"h": slice(0, 2)}
+    x0 = torch.randn(256, 16, 3, generator=g)
+    delta = 1e-3 * torch.randn(256, 16, 3, generator=g)
+    mask = torch.ones(256, 16, dtype=torch.bool)
+    mask[:, 12:] = False
+    heads = {"h": slice(0, 2), "k": slice(2, 3)}
     per = edm.edm_training_loss(lambda x, s, c: x0 + delta, x0, None, heads, SIGMA_DATA, -1.2, 1.2, 0.005, "edm",
-                                generator=torch.Generator().manual_seed(7))
+                                mask, generator=torch.Generator().manual_seed(7))
     sigma = edm.sample_training_sigmas(256, -1.2, 1.2, torch.Generator().manual_seed(7))
-    c = 0.005 * math.sqrt(2)
     lam = edm.edm_loss_weight(sigma, SIGMA_DATA)
-    expected = torch.sqrt(lam * delta.pow(2).flatten(1).sum(1) + c * c) - c
-    torch.testing.assert_close(per["h"], expected, rtol=1e-4, atol=1e-7)
-    plain = edm.edm_training_loss(lambda x, s, c: x0 + delta, x0, None, heads, SIGMA_DATA, -1.2, 1.2, 0.005, "none")
-    torch.testing.assert_close(plain["h"], torch.sqrt(delta.pow(2).flatten(1).sum(1) + c * c) - c)
+    sq = lambda sl: delta[:, :12, sl].pow(2).flatten(1).sum(1)     # noqa: E731  (valid steps only)
+    torch.testing.assert_close(per["h"], lam * sq(slice(0, 2)), rtol=1e-4, atol=1e-9)
+    torch.testing.assert_close(per["k"], lam * sq(slice(2, 3)), rtol=1e-4, atol=1e-9)
+    plain = edm.edm_training_loss(lambda x, s, c: x0 + delta, x0, None, heads, SIGMA_DATA, -1.2, 1.2, 0.005, "none",
+                                  mask)
+    torch.testing.assert_close(plain["h"], sq(slice(0, 2)))
+    huber = edm.edm_training_loss(lambda x, s, c: x0 + delta, x0, None, heads, SIGMA_DATA, -1.2, 1.2, 0.005, "edm",
+                                  mask, torch.Generator().manual_seed(7), metric="pseudo_huber")
+    c = 0.005 * math.sqrt(2)
+    torch.testing.assert_close(huber["h"], torch.sqrt(lam * sq(slice(0, 2)) + c * c) - c, rtol=1e-4, atol=1e-7)
+    with pytest.raises(ValueError, match="metric"):
+        edm.edm_training_loss(lambda x, s, c: x0, x0, None, heads, SIGMA_DATA, -1.2, 1.2, 0.005, metric="l1")
 
 
 def test_training_sigmas_are_log_normal():

@@ -102,7 +102,8 @@ def _paper_dsm_loss(policy, batch) -> float:
         x0 = policy.prepare_actions(batch[keys.ACTION])
         den = policy.denoise if c.sampler == "teacher" else (lambda x, sig, cd: policy.g(x, sig, sig, cd))
         per = edm.edm_training_loss(den, x0, cond, c.head_slices, c.edm.sigma_data, c.edm.p_mean, c.edm.p_std,
-                                    c.edm.huber_c, "none", None, torch.Generator().manual_seed(0))
+                                    c.edm.huber_c, "none", None, torch.Generator().manual_seed(0),
+                                    metric="pseudo_huber")
     return float(sum(v.mean() for v in per.values()))
 
 
@@ -125,10 +126,10 @@ def test_teacher_overfits_a_tiny_fixed_set(overfit_teacher):
     module, batch, (loss0, mse0, s0, p0), (loss1, mse1, s1, p1), _ = overfit_teacher
     print(f"teacher loss {loss0:.3f} -> {loss1:.3f}, high-noise MSE {mse0:.4f} -> {mse1:.4f}, sampled {s0:.4f} -> "
           f"{s1:.4f}, paper L_DSM {p0:.4f} -> {p1:.4f}")
-    # The criterion on the training objective (lambda(sigma)-weighted pseudo-Huber L_DSM, fixed noise
-    # and sigmas): measured 11.6x in 1000 steps (6.7x in 600, 2.3x in 250: below sigma ~ 0.5 the network's
+    # The criterion on the training objective (EDM's lambda(sigma)-weighted L2, fixed noise and sigmas):
+    # measured 56x in 1000 steps (with the earlier pseudo-Huber objective 11.6x: below sigma ~ 0.5 the network's
     # target is the noise scaled by 1/sigma, which it learns last). The obs -> chunk regression at high noise
-    # falls 34x; the paper's unweighted L_DSM (a norm, not a square) 9x.
+    # falls 24x; the paper's unweighted pseudo-Huber L_DSM (a norm, not a square) 7.3x.
     assert loss1 < loss0 / 10
     assert mse1 < mse0 / 10
     assert p1 < p0 / 5
@@ -151,16 +152,16 @@ def test_student_overfits_a_tiny_fixed_set(overfit_teacher, datamodule):
           f"gap to the teacher's ODE {before[4]:.4f} -> {after[4]:.4f}")
     # Initialized from the teacher, the one-step jump from sigma_max is the teacher's Euler step: its
     # high-noise regression, the posterior mean. Distillation must move the long jump towards the teacher's
-    # ODE solution: the one-step samples improve (measured 0.0134 -> 0.0063 in 100 steps). L_cons itself
-    # does not fall 10x: L_CTM chases a moving target network (0.45 -> 0.40) and the unweighted L_DSM starts
-    # where the teacher's training left it (0.65 -> 0.75 while the long jumps move; 0.38 after 1600 steps).
+    # ODE solution: the one-step samples improve (measured 0.0181 -> 0.0067 in 100 steps). L_cons itself
+    # does not fall 10x: L_CTM chases a moving target network (0.65 -> 0.47) and the unweighted L2 L_DSM starts
+    # where the teacher's training left it (0.66 -> 0.46).
     assert float(module.student.net.unet.s_embed[-1].weight.abs().max()) > 0 and float(w0.abs().max()) == 0
     assert not torch.equal(module.student_target.net.unet.s_embed[-1].weight, w0)
     # The jump's distance to the teacher's own ODE solution from the same noise (a fixed reference): measured
-    # 0.0240 -> 0.0106 in 100 steps (2.3x). The 10x, read for the student as this distillation error
+    # 0.0326 -> 0.0125 in 100 steps (2.6x). The 10x, read for the student as this distillation error
     # (L_cons starts from the teacher's weights), takes longer than a test should: tools/distill_tiny.py,
-    # the same set and modules, measured 11.9x in 1600 steps (one-step sampled MSE 10.9x, L_CTM 3.0x, L_cons
-    # 2.1x; docs/bench/distill_tiny.json).
+    # the same set and modules, measured 11.9x in 1600 steps with the earlier pseudo-Huber L_DSM (one-step
+    # sampled MSE 10.9x, L_CTM 3.0x, L_cons 2.1x; docs/bench/distill_tiny.json).
     assert after[0] < before[0]
     assert after[2] < before[2] / 1.5
     assert after[4] < before[4] / 1.8
@@ -238,7 +239,8 @@ def test_export_round_trip_is_bit_identical(kw, datamodule, tmp_path):
     policy.set_stats(datamodule.stats)
     policy.eval()
     out = export_policy(policy, datamodule.stats, tmp_path / "export")
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "model.safetensors", "stats.safetensors"]
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "manifest.json", "model.safetensors",
+                                                     "stats.safetensors"]
     meta = read_export_config(out)
     assert meta["method"] == cfg.method and meta["sampler"] == cfg.sampler and meta["task"] == "drawer"
     assert meta["action_layout"]["force"] == [25, 28] and meta["obs_spec"]["wrench" if cfg.force_dim else

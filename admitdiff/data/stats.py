@@ -17,14 +17,16 @@ from pathlib import Path
 from typing import Sequence
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 from torch import Tensor
 
 from admitdiff import keys
-from admitdiff.data.store import IMAGE_KEYS, STATS_FILE, EpisodeStore, StoreCorruptError, _atomic_write_bytes
+from admitdiff.data.store import (IMAGE_KEYS, MANIFEST_FILE, STATS_FILE, EpisodeStore, StoreCorruptError,
+                                  _atomic_write_bytes)
 
-__all__ = ["compute_stats", "save_stats", "load_stats", "slice_stats", "STAT_NAMES"]
+__all__ = ["compute_stats", "save_stats", "load_stats", "slice_stats", "stats_problem", "STAT_NAMES"]
 
 STAT_NAMES = ("min", "max", "mean", "std")
 
@@ -119,6 +121,30 @@ def load_stats(root: str | os.PathLike, stat_keys: Sequence[str] | None = None) 
                 raise KeyError(f"stats file {path} has no {name!r} (keys with stats: {have})")
             out[name] = stats[name]
     return out
+
+
+def stats_problem(store: EpisodeStore) -> str | None:
+    """Why ``<root>/stats.safetensors`` is not the default stats of the store as it is now, or None if it is.
+
+    "Default" = what :func:`compute_stats` writes with its defaults: every float key but images, over the
+    successful episodes. The file records its episodes and keys in its metadata; a file without them (saved by
+    :func:`save_stats` alone) counts as current unless it is older than the manifest."""
+    path = store.root / STATS_FILE
+    if not path.is_file():
+        return f"{path} is missing"
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            meta = fh.metadata() or {}
+    except Exception as err:  # safetensors raises its own SafetensorError on a bad header
+        return f"{path} is unreadable ({' '.join(str(err).split())})"
+    if "episodes" not in meta:
+        older = path.stat().st_mtime < (store.root / MANIFEST_FILE).stat().st_mtime
+        return f"{path} is older than the manifest" if older else None
+    if json.loads(meta["episodes"]) != store.episode_indices(True):
+        return f"{path} covers other episodes than the store's {len(store.episode_indices(True))} successful ones"
+    if json.loads(meta.get("keys", "null")) != _default_keys(store):
+        return f"{path} covers keys {meta.get('keys')}, the store has {_default_keys(store)}"
+    return None
 
 
 def slice_stats(stats: dict[str, Tensor], key: str = keys.ACTION,

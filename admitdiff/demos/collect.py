@@ -2,7 +2,9 @@
 
 Episode ``i`` of a collection uses world seed ``seed + i``. Every episode is published atomically by the
 store (temp folder + rename + fsynced manifest), so a killed collection leaves whole episodes only; a
-rerun skips the seeds the store already holds and continues until it holds ``episodes`` episodes.
+rerun skips the seeds the store already holds and continues until it holds ``episodes`` episodes; every run
+that ends with enough episodes (a rerun with nothing left to collect included) writes ``stats.safetensors`` if it
+is missing or not that of the store's current episodes, so a kill between the last episode and the stats heals.
 Workers are processes, each with its own simulator, writing to the same store (the store serializes
 manifest updates with a file lock).
 
@@ -106,6 +108,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
                "kept": 0, "successes": 0, "attempted_seeds": []}
     if todo == 0:
         summary["episodes"] = have
+        _ensure_stats(store, summary)   # a run killed after its last episode but before its stats
         return summary
     # candidate seeds in order, skipping those already stored; with --drop-failed a failure is retried
     # with the next seed, so take a generous window and stop when enough are kept
@@ -142,8 +145,17 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     store.refresh()
     summary["episodes"] = store.num_episodes
     if kept >= todo:
-        from admitdiff.data import compute_stats
-
-        compute_stats(store, save=True)  # normalizer statistics, saved with the store
-        summary["stats"] = str(Path(cfg.out) / "stats.safetensors")
+        _ensure_stats(store, summary)
     return summary
+
+
+def _ensure_stats(store, summary: dict) -> None:
+    """(Re)compute the normalizer statistics, saved with the store, when they are missing, unreadable or not
+    those of the store's current episodes (``data.stats.stats_problem``); records why in ``summary``."""
+    from admitdiff.data.stats import compute_stats, stats_problem
+
+    problem = stats_problem(store)
+    if problem is not None:
+        compute_stats(store, save=True)
+        summary["stats_recomputed"] = problem
+    summary["stats"] = str(store.root / "stats.safetensors")

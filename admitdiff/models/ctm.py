@@ -23,7 +23,10 @@ Distillation loss L_cons = k0 L_CTM + k1 L_DSM (paper Eq. L_cons):
   the infinitesimal jump (the local ODE direction) without pulling the long jumps towards the posterior
   mean (Consistency Policy's code uses G(A_t, t, sigma_min) instead). Unweighted by default
   (``ctm.dsm_weighting``): with EDM's lambda(sigma) it is ~10x L_CTM and the long jumps stop learning.
-Both use the paper's pseudo-Huber metric per head (``edm.head_losses``); L_CTM is unweighted.
+Distances: L_CTM uses the paper's pseudo-Huber metric per head (``edm.head_losses``, c = huber_c sqrt(D_h)),
+unweighted, as CTM and Consistency Policy do: its target is a deterministic function of A_v, so a robust distance
+costs nothing there. L_DSM is EDM's L2 (``edm.edm_training_loss``): a score-matching term must estimate the
+posterior mean, and an L1-like distance would estimate the median and shift mass towards the majority mode.
 """
 
 from __future__ import annotations

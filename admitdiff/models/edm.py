@@ -8,21 +8,24 @@ The teacher's probability-flow ODE (paper Eq. dA_t/dt, EDM Eq. 3 with sigma(t) =
 with the preconditioned denoiser (EDM Eq. 7, Table 1 "Ours"):
     D(x; sigma) = c_skip(sigma) x + c_out(sigma) F(c_in(sigma) x; c_noise(sigma))
 
-Loss. The paper's pseudo-Huber metric rho(x, y) = sqrt(||x - y||^2 + c^2) - c with c = 0.005 sqrt(D) is
-computed PER SAMPLE and PER HEAD over the head's flattened (T, D_h) block (padded steps masked out), with
-c = 0.005 sqrt(D_h) (D_h = the head's action dim: 9 pose, 16 fingers, 3 force). Heads are summed with
-weights.
+Loss (score matching, ``edm_training_loss``): EDM's weighted L2, lambda(sigma) ||D(A_0 + sigma n; sigma) - A_0||^2
+(EDM Eq. 2 and Table 1), computed PER SAMPLE and PER HEAD as the sum over the head's (T, D_h) block (padded steps
+masked out); heads are summed with weights (unit weights: exactly EDM's loss over the chunk). Its minimiser is the
+posterior MEAN E[A_0 | A_t], which is what the PF-ODE needs: the ODE then carries the data's mode weights.
+The paper's pseudo-Huber rho(x, y) = sqrt(||x - y||^2 + c^2) - c with c = 0.005 sqrt(D) is ~||x - y|| for all but
+tiny errors; as a score-matching loss it estimates the conditional MEDIAN instead (on an asymmetric two-mode toy
+the teacher put far more mass on the majority mode than the data, tests/test_loss_modes.py), so it is kept only
+where CTM and Consistency Policy use it: the consistency term L_CTM (``ctm.ctm_losses``, ``head_losses``), whose
+target is a deterministic function of the student's input (the teacher's ODE), so median and mean coincide there.
+``metric="pseudo_huber"`` keeps the old behaviour for comparisons.
 
-Weighting (``EDMConfig.loss_weighting``). Default ``"edm"``: EDM's lambda(sigma) = 1 / c_out^2 (Table 1)
-applied INSIDE the metric, rho_lambda = sqrt(lambda ||D - A_0||^2 + c^2) - c; for small errors this is
-lambda ||D - A_0||^2 / (2c), EDM's weighted L2 (= unweighted L2 on the network output F), for large ones it
-grows linearly. (Consistency Policy multiplies rho by lambda instead; since rho's gradient is bounded, that
-scales the gradient by lambda ~ 1/sigma^2 at small sigma.) Option ``"none"``: the paper's L_DSM read
-literally, E[rho(A_0, D(A_t; t))] unweighted in data space. The paper does not say which it trains with;
-EDM and Consistency Policy weight, and so do we by default: unweighted, the gradient on F scales with
-c_out ~ sigma below sigma_data, the denoiser learns to remove small noise slowly, and the sampled chunks keep
-it (measured on the drawer demonstrations after 2500 steps: chunk-to-chunk-step jitter 22 mm unweighted vs
-5 mm weighted, closed-loop success 3/8 vs 8/8; docs/architecture.md, "Policy choices").
+Weighting (``EDMConfig.loss_weighting``). Default ``"edm"``: EDM's lambda(sigma) = 1 / c_out^2 (Table 1), i.e.
+unweighted L2 on the network output F. Option ``"none"``: unweighted in data space (the paper's L_DSM read
+literally); the gradient on F then scales with c_out ~ sigma below sigma_data, so the denoiser learns to remove
+small noise slowly and the sampled chunks keep it (measured with the pseudo-Huber metric on the drawer
+demonstrations after 2500 steps: chunk-to-chunk-step jitter 22 mm unweighted vs 5 mm weighted, closed-loop success
+3/8 vs 8/8; docs/architecture.md, "Policy choices"). Any positive weight of sigma alone keeps the minimiser at the
+posterior mean.
 """
 
 from __future__ import annotations
@@ -120,21 +123,40 @@ def weighted_total(losses: Mapping[str, Tensor], weights: Mapping[str, float]) -
     return sum(weights.get(n, 1.0) * v.mean() for n, v in losses.items())
 
 
+def weighted_l2(pred: Tensor, target: Tensor, mask: Tensor | None = None, scale: Tensor | None = None) -> Tensor:
+    """||s (pred - target)||^2 per sample, summed over all non-batch axes. mask (B, T) bool (False steps
+    excluded), scale (B,) multiplies the difference (sqrt of the loss weight). Returns (B,)."""
+    diff = pred - target
+    if mask is not None:
+        diff = diff * append_dims(mask.to(diff.dtype), diff.dim())
+    if scale is not None:
+        diff = diff * append_dims(scale, diff.dim())
+    return diff.pow(2).flatten(1).sum(dim=1)
+
+
 def edm_training_loss(denoiser: DenoiserFn, x0: Tensor, cond: object, head_slices: Mapping[str, slice],
                       sigma_data: float, p_mean: float, p_std: float, huber_c: float, weighting: str = "edm",
-                      mask: Tensor | None = None, generator: torch.Generator | None = None
-                      ) -> dict[str, Tensor]:
-    """Paper Eq. L_DSM: E[rho(A_0, D(A_0 + sigma n; sigma))], sigma log-normal. Returns per-head (B,) losses.
+                      mask: Tensor | None = None, generator: torch.Generator | None = None, *,
+                      metric: str = "l2") -> dict[str, Tensor]:
+    """Score-matching loss E[lambda(sigma) ||D(A_0 + sigma n; sigma) - A_0||^2], sigma log-normal (EDM Eq. 2).
+    Returns per-head (B,) losses (normalized action units squared).
 
-    ``denoiser(x, sigma, cond)`` is any D(x; sigma) (the teacher, or the CTM student with s = sigma_min)."""
+    ``denoiser(x, sigma, cond)`` is any D(x; sigma) (the teacher, or the CTM student's g at s = t).
+    ``metric``: "l2" (default; unbiased for the posterior mean) or "pseudo_huber" (the paper's rho with
+    c = huber_c sqrt(D_head), weight inside the metric; a median estimator, kept for comparisons only).
+    ``huber_c`` is used by "pseudo_huber" only."""
     if weighting not in ("edm", "none"):
         raise ValueError(f"weighting must be 'edm' or 'none', got {weighting!r}")
+    if metric not in ("l2", "pseudo_huber"):
+        raise ValueError(f"metric must be 'l2' or 'pseudo_huber', got {metric!r}")
     sigma = sample_training_sigmas(x0.shape[0], p_mean, p_std, generator, x0.device).to(x0.dtype)
     noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
     x = x0 + append_dims(sigma, x0.dim()) * noise
     denoised = denoiser(x, sigma, cond)
     scale = edm_loss_weight(sigma, sigma_data).sqrt() if weighting == "edm" else None
-    return head_losses(denoised, x0, head_slices, huber_c, mask, scale)
+    if metric == "pseudo_huber":
+        return head_losses(denoised, x0, head_slices, huber_c, mask, scale)
+    return {name: weighted_l2(denoised[..., sl], x0[..., sl], mask, scale) for name, sl in head_slices.items()}
 
 
 @torch.no_grad()

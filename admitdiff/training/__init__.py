@@ -14,7 +14,8 @@ _EXPORTS = {
     "WindowDataModule": "datamodule",
     "EMA": "ema",
     "ExportPolicy": "callbacks",
-    "export_policy": "export", "load_policy": "export", "check_compatible": "export",
+    "export_policy": "export", "load_policy": "export", "check_compatible": "export", "is_exported": "export",
+    "last_checkpoint": "resume",
     "cli_main": "cli", "fit_main": "cli",
 }
 

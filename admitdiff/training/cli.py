@@ -6,42 +6,109 @@
 The model is chosen by ``model.class_path`` (subclass mode): TeacherModule, StudentModule or DDPMModule;
 the data is always ``WindowDataModule``. Tracking defaults to wandb OFFLINE: ``WANDB_MODE`` is set to
 ``offline`` unless already set, so ``WANDB_MODE=online admitdiff fit ...`` switches a run online.
+
+A killed fit resumes with the same command plus ``--ckpt_path last``: it loads ``<run_dir>/checkpoints/last.ckpt``
+(written every ``every_n_train_steps`` by conf/trainer/default.yaml), continues at that step and logs into the
+same tracking run (``training.resume``).
 """
 
 from __future__ import annotations
 
+import importlib
 import os
-from typing import Optional
+from pathlib import Path
+from typing import Any, Optional
 
 from jsonargparse import Namespace
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
+from lightning.pytorch.loggers import WandbLogger
+from lightning.pytorch.utilities import rank_zero_info
 
+from admitdiff.training import resume
 from admitdiff.training.datamodule import WindowDataModule
 from admitdiff.training.modules import PolicyModule
 
 
 class AdmitDiffCLI(LightningCLI):
-    """LightningCLI plus one top-level key, ``run_dir``: where a run writes everything. When set it becomes
-    ``trainer.default_root_dir`` (so ``ExportPolicy`` writes ``<run_dir>/export``) and the ``save_dir`` of a
-    logger that leaves it unset (wandb files under ``<run_dir>/wandb``, checkpoints under
-    ``<run_dir>/<project>/<run id>/checkpoints``). YAML has no interpolation; this keeps one experiment
-    file = one place naming the run."""
+    """LightningCLI plus one top-level key, ``run_dir``: where a run writes everything (``training.resume``):
+    ``trainer.default_root_dir`` (so ``ExportPolicy`` writes ``<run_dir>/export``), the ``dirpath`` of every
+    ModelCheckpoint left unset (``<run_dir>/checkpoints``, whatever the logger, so ``--ckpt_path last`` finds
+    the killed run's ``last.ckpt``) and the ``save_dir`` of a logger left at ``.`` or unset (wandb files under
+    ``<run_dir>/wandb``, CSV/TensorBoard under ``<run_dir>/lightning_logs``). A fit that resumes a checkpoint
+    continues the tracking run recorded in ``<run_dir>/tracking.json`` (same wandb id, same version folder).
+    YAML has no interpolation; this keeps one experiment file = one place naming the run."""
 
     def add_arguments_to_parser(self, parser) -> None:
         parser.add_argument("--run_dir", type=Optional[str], default=None,
-                            help="directory of this run (default_root_dir, logger save_dir, export)")
+                            help="directory of this run (default_root_dir, checkpoints, logger save_dir, export)")
 
     def before_instantiate_classes(self) -> None:
         cfg = self.config.get(self.subcommand) if self.subcommand else self.config
         run_dir = cfg.get("run_dir")
-        if not run_dir:
-            return
-        cfg.trainer.default_root_dir = run_dir
-        logger = cfg.trainer.get("logger")
-        for lg in logger if isinstance(logger, list) else [logger]:
-            init = lg.get("init_args") if isinstance(lg, Namespace) else None
-            if init is not None and "save_dir" in init and init.get("save_dir") in (None, "."):
+        if run_dir:
+            cfg.trainer.default_root_dir = run_dir
+        self.run_root = Path(run_dir or cfg.trainer.get("default_root_dir") or os.getcwd())
+        for cb in _as_list(cfg.trainer.get("callbacks")):
+            init = _init_args(cb, ModelCheckpoint)
+            if init is not None and init.get("dirpath") is None:
+                init.dirpath = str(resume.checkpoint_dir(self.run_root))
+        self.resume_from = resume.resume_checkpoint(cfg.get("ckpt_path"), self.run_root) \
+            if self.subcommand == "fit" else None
+        previous = resume.read_tracking(self.run_root) if self.resume_from is not None else {}
+        for lg in _as_list(cfg.trainer.get("logger")):
+            init = _init_args(lg)
+            if init is None:
+                continue
+            if "save_dir" in init and init.get("save_dir") in (None, ".") and run_dir:
                 init.save_dir = run_dir
+            cls = _import(lg.class_path)
+            _continue_tracking(cls, init, previous.get(_qualified(cls)))
+
+    def before_fit(self) -> None:
+        """Record the tracking run's identity for the next resume; say where this fit starts."""
+        if self.trainer.is_global_zero and self.trainer.loggers:
+            resume.write_tracking(self.run_root, {_qualified(type(lg)): lg.version for lg in self.trainer.loggers})
+        if self.resume_from is not None:
+            rank_zero_info(f"resuming {self.run_root} from {self.resume_from} "
+                           f"(step {resume.checkpoint_step(self.resume_from)})")
+
+
+def _as_list(value: Any) -> list:
+    if value is None or isinstance(value, bool):
+        return []
+    return list(value) if isinstance(value, list) else [value]
+
+
+def _init_args(spec: Any, base: type | None = None) -> Namespace | None:
+    """The ``init_args`` of a ``class_path`` spec (of a subclass of ``base`` when given), else None."""
+    if not isinstance(spec, Namespace) or not spec.get("class_path"):
+        return None
+    if base is not None and not issubclass(_import(spec.class_path), base):
+        return None
+    if spec.get("init_args") is None:
+        spec.init_args = Namespace()
+    return spec.init_args
+
+
+def _import(class_path: str) -> type:
+    module, _, name = class_path.rpartition(".")
+    return getattr(importlib.import_module(module), name)
+
+
+def _qualified(cls: type) -> str:
+    """The one name of a class (``lightning.pytorch.loggers.CSVLogger`` and ``...csv_logs.CSVLogger`` alike)."""
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def _continue_tracking(cls: type, init: Namespace, previous: Any) -> None:
+    """Give a logger whose run identity is unset the recorded one (resume) or, for wandb, a fresh id that
+    ``before_fit`` records (wandb otherwise draws its own, unrecorded)."""
+    if issubclass(cls, WandbLogger):
+        if init.get("id") is None and init.get("version") is None:
+            init.id = str(previous) if previous is not None else resume.new_wandb_id()
+    elif "version" in init and init.get("version") is None and previous is not None:
+        init.version = previous
 
 
 def cli_main(args: list[str] | None = None, run: bool = True) -> AdmitDiffCLI:

@@ -11,10 +11,13 @@ from typing import Sequence
 
 import lightning as L
 import torch
+from lightning.pytorch.utilities import rank_zero_warn
 from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
 
 from admitdiff import keys
-from admitdiff.data import EpisodeStore, WindowDataset, load_stats
+from admitdiff.data import EpisodeStore, StoreCorruptError, WindowDataset, load_stats
+from admitdiff.data.stats import stats_problem
+from admitdiff.errors import UserError
 
 
 class _BatchView(Dataset):
@@ -43,6 +46,25 @@ def split_episodes(episodes: Sequence[int], val_fraction: float, seed: int) -> t
     if val_fraction > 0 and len(eps) >= 2:
         n_val = min(len(eps) - 1, max(1, round(val_fraction * len(eps))))
     return sorted(eps[n_val:]), sorted(eps[:n_val])
+
+
+def repair_command(store: EpisodeStore) -> str:
+    """The command that (re)writes a store's stats: a collect with nothing left to collect computes them."""
+    return f"admitdiff collect --task {store.task} --episodes {store.num_episodes} --out {store.root}"
+
+
+def store_stats(store: EpisodeStore) -> dict[str, torch.Tensor]:
+    """The store's normalizer stats. Missing or unreadable: a one-line :class:`UserError` naming the store and
+    the command that repairs it; not those of the store's current episodes: a warning naming it."""
+    problem = stats_problem(store)
+    try:
+        stats = load_stats(store.root)
+    except (FileNotFoundError, StoreCorruptError):
+        raise UserError(f"the demonstration store {store.root} has no usable stats ({problem}): "
+                        f"repair it with `{repair_command(store)}`") from None
+    if problem is not None:
+        rank_zero_warn(f"{problem}; training with them anyway (`{repair_command(store)}` recomputes them)")
+    return stats
 
 
 class WindowDataModule(L.LightningDataModule):
@@ -95,7 +117,7 @@ class WindowDataModule(L.LightningDataModule):
         self.train_set = WindowDataset(store, self.obs_keys, self.action_key, episodes=self.train_episodes, **kw)
         self.val_set = (WindowDataset(store, self.obs_keys, self.action_key, episodes=self.val_episodes, **kw)
                         if self.val_episodes else None)
-        self.stats = load_stats(self.data_root)
+        self.stats = store_stats(store)
 
     def _loader(self, windows: WindowDataset, shuffle: bool) -> DataLoader:
         index = range(len(windows))

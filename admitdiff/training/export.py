@@ -4,25 +4,39 @@
     <dir>/stats.safetensors   the data store's stats dict the normalizer was built from (flat "{key}.{stat}")
     <dir>/config.json         {"format", "version", "method", "sampler", "task", "predicts_force",
                                "policy_config", "obs_spec", "action_layout", "action_dim"}
+    <dir>/manifest.json       {"format", "version", "files": {name: {"sha256", "bytes"}}} of the three above,
+                               written LAST: an export is complete iff its manifest is there
 
-``load_policy(dir)`` rebuilds the policy in eval mode. ``check_compatible`` refuses a policy exported for
-another task, observation set or action layout (the evaluation side calls it before a rollout).
+Loading (``read_export_config``, ``load_export_stats``, ``load_policy``) reads each file once, checks its
+SHA-256 against the manifest and parses those same bytes, so what is checked is what is loaded. It refuses,
+with a one-line :class:`~admitdiff.errors.UserError` naming the file: a hash mismatch (both hashes), a manifest
+that is not byte-for-byte as written, a parse error, a config.json whose summary fields disagree with its
+policy_config, weights whose names, shapes or dtypes disagree with the config, and stats that disagree with
+the normaliser ranges inside the weights. An export without a manifest (written before the manifest existed)
+is refused too: nothing says its files are the ones exported; re-export it (docs/architecture.md).
+
+``check_compatible`` refuses a policy exported for another task, observation set or action layout (the
+evaluation side calls it before a rollout).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
 from torch import Tensor
 
 from admitdiff import keys
+from admitdiff.data.store import _atomic_write_bytes
+from admitdiff.errors import UserError
 from admitdiff.models.config import PolicyConfig
+from admitdiff.models.normalizer import MinMaxNormalizer
 from admitdiff.models.policy import AdmitDiffPolicy
 
 FORMAT = "admitdiff-policy"
@@ -30,6 +44,9 @@ VERSION = 1
 MODEL_FILE = "model.safetensors"
 STATS_FILE = "stats.safetensors"
 CONFIG_FILE = "config.json"
+MANIFEST_FILE = "manifest.json"
+MANIFEST_FORMAT = "admitdiff-policy-manifest"
+EXPORTED_FILES = (CONFIG_FILE, MODEL_FILE, STATS_FILE)
 
 
 def action_layout() -> dict[str, list[int]]:
@@ -37,20 +54,22 @@ def action_layout() -> dict[str, list[int]]:
     return {name: [sl.start, sl.stop] for name, sl in keys.ACTION_SLICES.items()}
 
 
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+def _manifest_bytes(files: Mapping[str, bytes]) -> bytes:
+    """The manifest's one canonical serialization (the loader re-serializes and compares byte for byte)."""
+    entries = {name: {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)} for name, data in files.items()}
+    return _canonical_json({"format": MANIFEST_FORMAT, "version": VERSION, "files": entries})
+
+
+def _canonical_json(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
 def export_policy(policy: AdmitDiffPolicy, stats: Mapping[str, Tensor], out_dir: str | os.PathLike,
                   task: str | None = None) -> Path:
-    """Write ``policy`` (use the EMA weights) and ``stats`` to ``out_dir``; returns the directory."""
+    """Write ``policy`` (use the EMA weights) and ``stats`` to ``out_dir``; returns the directory.
+
+    Every file is written atomically; the old manifest goes first and the new one last, so a reader never
+    takes a half-rewritten export for a complete one."""
     if not policy.normalizer.is_fitted:
         raise RuntimeError("export_policy: the policy's normalizer is not fitted (call policy.set_stats(stats))")
     cfg = policy.config
@@ -68,36 +87,149 @@ def export_policy(policy: AdmitDiffPolicy, stats: Mapping[str, Tensor], out_dir:
         "obs_spec": {k: list(v) for k, v in cfg.obs_spec().items()},
         "action_layout": action_layout(), "action_dim": keys.ACTION_DIM,
     }
-    _atomic_write(out / MODEL_FILE, lambda p: save_file(state, p, metadata={"format": FORMAT}))
-    _atomic_write(out / STATS_FILE, lambda p: save_file(flat_stats, p, metadata={"format": FORMAT}))
-    _atomic_write(out / CONFIG_FILE, lambda p: Path(p).write_text(json.dumps(meta, indent=2, sort_keys=True)))
+    files = {MODEL_FILE: st_save(state, metadata={"format": FORMAT}),
+             STATS_FILE: st_save(flat_stats, metadata={"format": FORMAT}),
+             CONFIG_FILE: _canonical_json(meta)}
+    (out / MANIFEST_FILE).unlink(missing_ok=True)
+    for name, data in files.items():
+        _atomic_write_bytes(out / name, data)
+    _atomic_write_bytes(out / MANIFEST_FILE, _manifest_bytes(files))
     return out
 
 
-def read_export_config(export_dir: str | os.PathLike) -> dict[str, Any]:
-    path = Path(export_dir) / CONFIG_FILE
+def is_exported(export_dir: str | os.PathLike) -> bool:
+    """True once an export is complete (its manifest, written last, is there); ``load_policy`` verifies it."""
+    return (Path(export_dir) / MANIFEST_FILE).is_file()
+
+
+# ---- verified reading ------------------------------------------------------------------------------------
+def _parse_json(path: Path, data: bytes) -> Any:
+    try:
+        return json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise UserError(f"{path}: not valid JSON ({_one_line(err)})") from None
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split())[:300]
+
+
+def read_manifest(export_dir: str | os.PathLike) -> dict[str, dict[str, Any]]:
+    """The export's manifest ``{file name: {"sha256", "bytes"}}``, checked to be exactly as written."""
+    path = Path(export_dir) / MANIFEST_FILE
     if not path.is_file():
-        raise FileNotFoundError(f"no exported policy at {export_dir}: {CONFIG_FILE} missing")
-    meta = json.loads(path.read_text())
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        raise ValueError(f"{path}: format {meta.get('format')!r} version {meta.get('version')!r}, "
-                         f"expected {FORMAT!r} version {VERSION}")
+        if (Path(export_dir) / CONFIG_FILE).is_file():
+            raise UserError(f"{export_dir}: exported without {MANIFEST_FILE} (before exports were hashed), so nothing "
+                            "vouches for its files: re-export it by rerunning its `admitdiff fit` with `--ckpt_path "
+                            "<its last.ckpt>` (a checkpoint at max_steps exports without training)")
+        raise UserError(f"no exported policy at {export_dir}: {MANIFEST_FILE} missing")
+    raw = path.read_bytes()
+    meta = _parse_json(path, raw)
+    files = meta.get("files") if isinstance(meta, dict) else None
+    if not isinstance(meta, dict) or meta.get("format") != MANIFEST_FORMAT or meta.get("version") != VERSION:
+        raise UserError(f"{path}: not an {MANIFEST_FORMAT} version {VERSION} manifest")
+    if not isinstance(files, dict) or sorted(files) != sorted(EXPORTED_FILES):
+        raise UserError(f"{path}: lists {sorted(files) if isinstance(files, dict) else files!r}, "
+                        f"expected {sorted(EXPORTED_FILES)}")
+    if _canonical_json(meta) != raw:
+        raise UserError(f"{path}: not byte-for-byte as written (edited or corrupt)")
+    return files
+
+
+def read_verified(export_dir: str | os.PathLike, name: str) -> bytes:
+    """The bytes of one exported file, after checking size and SHA-256 against the manifest."""
+    entry = read_manifest(export_dir)[name]
+    path = Path(export_dir) / name
+    if not path.is_file():
+        raise UserError(f"{path}: missing (listed in {Path(export_dir) / MANIFEST_FILE})")
+    data = path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != entry.get("sha256") or len(data) != entry.get("bytes"):
+        raise UserError(f"{path}: sha256 {digest} ({len(data)} bytes) but {MANIFEST_FILE} records "
+                        f"{entry.get('sha256')} ({entry.get('bytes')} bytes): the file changed after export")
+    return data
+
+
+def _load_safetensors(export_dir: str | os.PathLike, name: str) -> dict[str, Tensor]:
+    path = Path(export_dir) / name
+    data = read_verified(export_dir, name)
+    try:
+        return st_load(data)
+    except Exception as err:  # safetensors raises its own SafetensorError (a bad header, a short buffer)
+        raise UserError(f"{path}: unreadable safetensors file ({_one_line(err)})") from None
+
+
+def read_export_config(export_dir: str | os.PathLike) -> dict[str, Any]:
+    """config.json, verified, with its summary fields checked against its ``policy_config``."""
+    path = Path(export_dir) / CONFIG_FILE
+    meta = _parse_json(path, read_verified(export_dir, CONFIG_FILE))
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
+        got = (meta.get("format"), meta.get("version")) if isinstance(meta, dict) else type(meta).__name__
+        raise UserError(f"{path}: format/version {got!r}, expected {FORMAT!r} version {VERSION}")
+    _policy_config(path, meta)
     return meta
 
 
+def _policy_config(path: Path, meta: Mapping[str, Any]) -> PolicyConfig:
+    """The PolicyConfig of config.json; its summary fields must say the same as the config."""
+    try:
+        cfg = PolicyConfig.from_dict(meta["policy_config"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise UserError(f"{path}: bad policy_config ({_one_line(err)})") from None
+    derived = {"method": cfg.method, "sampler": cfg.sampler, "predicts_force": cfg.predicts_force,
+               "obs_spec": {k: list(v) for k, v in cfg.obs_spec().items()}, "action_dim": keys.ACTION_DIM}
+    if cfg.task is not None:
+        derived["task"] = cfg.task
+    bad = [f"{k}={meta.get(k)!r} (policy_config: {v!r})" for k, v in derived.items() if meta.get(k) != v]
+    if bad:
+        raise UserError(f"{path}: disagrees with its own policy_config: {'; '.join(bad)}")
+    return cfg
+
+
 def load_export_stats(export_dir: str | os.PathLike) -> dict[str, Tensor]:
-    return load_file(str(Path(export_dir) / STATS_FILE))
+    """stats.safetensors, verified."""
+    return _load_safetensors(export_dir, STATS_FILE)
+
+
+def _check_state(export_dir: Path, policy: AdmitDiffPolicy, state: Mapping[str, Tensor]) -> None:
+    """Weights must match the config's network exactly: the same names, shapes and dtypes."""
+    want = policy.state_dict()
+    problems = [f"missing {k}" for k in want if k not in state]
+    problems += [f"unexpected {k}" for k in state if k not in want]
+    problems += [f"{k}: {tuple(state[k].shape)} {state[k].dtype} vs {tuple(v.shape)} {v.dtype}"
+                 for k, v in want.items() if k in state and (state[k].shape != v.shape or state[k].dtype != v.dtype)]
+    if problems:
+        more = f" (+{len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise UserError(f"{export_dir / MODEL_FILE}: weights do not fit the network of {CONFIG_FILE} "
+                        f"({len(problems)} problems: {'; '.join(problems[:3])}{more})")
+
+
+def _check_stats(export_dir: Path, policy: AdmitDiffPolicy, stats: Mapping[str, Tensor]) -> None:
+    """The normaliser inside the weights must be the one the exported stats give."""
+    try:
+        ref = MinMaxNormalizer.from_stats(stats, policy.config.normalized_dims()).state_dict()
+    except (KeyError, ValueError) as err:
+        raise UserError(f"{export_dir / STATS_FILE}: cannot build the normaliser ({_one_line(err)})") from None
+    mine = policy.normalizer.state_dict()
+    bad = [k for k, v in ref.items() if not torch.allclose(v, mine[k].to(v.dtype), rtol=1e-5, atol=1e-7,
+                                                               equal_nan=True)]
+    if bad:
+        raise UserError(f"{export_dir / STATS_FILE}: disagrees with the normaliser ranges in {MODEL_FILE} "
+                        f"at {bad[:3]}")
 
 
 def load_policy(export_dir: str | os.PathLike, device: torch.device | str = "cpu") -> AdmitDiffPolicy:
-    """Rebuild an exported policy (eval mode) from safetensors + JSON only."""
+    """Rebuild an exported policy (eval mode) from safetensors + JSON only, every file verified."""
+    export_dir = Path(export_dir)
     meta = read_export_config(export_dir)
     if meta["action_layout"] != action_layout():
-        raise ValueError(f"{export_dir}: exported action layout {meta['action_layout']} differs from this "
-                         f"code's {action_layout()}")
-    policy = AdmitDiffPolicy(PolicyConfig.from_dict(meta["policy_config"]))
-    state = load_file(str(Path(export_dir) / MODEL_FILE))
+        raise UserError(f"{export_dir / CONFIG_FILE}: exported action layout {meta['action_layout']} differs "
+                        f"from this code's {action_layout()}")
+    policy = AdmitDiffPolicy(_policy_config(export_dir / CONFIG_FILE, meta))
+    state = _load_safetensors(export_dir, MODEL_FILE)
+    _check_state(export_dir, policy, state)
     policy.load_state_dict(state, strict=True)
+    _check_stats(export_dir, policy, load_export_stats(export_dir))
     return policy.to(device).eval()
 
 

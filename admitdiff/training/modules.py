@@ -103,6 +103,7 @@ class PolicyModule(L.LightningModule):
         self.ema = EMA(power=self.optim_config.ema_power, max_decay=self.optim_config.ema_max_decay)
         self._stats: dict[str, Tensor] | None = None
         self._t_batch: float | None = None
+        self.start_step: int | None = None   # the optimizer step the last fit started at (see on_train_start)
 
     def _save_plain_hparams(self, **init_args: Any) -> None:
         """Hyper-parameters = the init args as plain data (no dataclass instances: checkpoints must load with
@@ -185,6 +186,10 @@ class PolicyModule(L.LightningModule):
         self.log_dict({f"train/{k}": v.detach() for k, v in out.items() if k != "loss"}, batch_size=bs)
         self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], batch_size=bs)
         return out["loss"]
+
+    def on_train_start(self) -> None:
+        # a fit resumed from a checkpoint starts at the checkpoint's step, not 0 (tests/test_resume.py reads it)
+        self.start_step = int(self.global_step)
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
         self._t_batch = time.perf_counter()

@@ -16,9 +16,16 @@ logger:
   init_args:
     project: admitdiff
 callbacks:
+  # The resume point: <run_dir>/checkpoints/last.ckpt every 200 optimizer steps. The CLI sets
+  # dirpath from run_dir whatever the logger, so a killed fit resumes by the same command + `--ckpt_path last`.
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
       save_last: true
+      save_top_k: 0
+      every_n_train_steps: 200
+  # The history: one checkpoint every 50 epochs, all kept, in the same folder.
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
       every_n_epochs: 50
       save_top_k: -1
   - class_path: admitdiff.training.callbacks.ExportPolicy   # <run_dir>/export at the end of fit
