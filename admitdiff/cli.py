@@ -187,7 +187,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out = args.out or f"runs/{args.preset}"
     t0 = time.perf_counter()
     print(f"admitdiff demo: preset {preset.name!r}, task {args.task}, output {out}")
-    res = run_study([args.task], preset, root=out)
+    res = run_study([args.task], preset, root=out, quiet=True)
     report = open(res["report"]).read()
     table = report.split("## Success rate", 1)[1].split("## Contact force per task", 1)[0]
     print("\n## Success rate" + table)
@@ -335,16 +335,10 @@ def _one_line(e: BaseException) -> str:
 
 
 def _run_lightning(argv: list[str]) -> int:
-    """LightningCLI owns fit/validate/test (YAML configs in conf/, --print_config, overrides). It is handed the
-    arguments alone: sys.argv is cleared meanwhile, so it does not warn about getting both."""
+    """LightningCLI owns fit/validate/test (YAML configs in conf/, --print_config, overrides)."""
     from admitdiff.training.cli import cli_main
 
-    saved = sys.argv
-    sys.argv = saved[:1]
-    try:
-        cli_main(list(argv))
-    finally:
-        sys.argv = saved
+    cli_main(list(argv))
     return 0
 
 

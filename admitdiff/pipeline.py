@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from admitdiff import keys
+from admitdiff.errors import UserError
+from admitdiff.progress import Stage, StudyProgress, quiet_third_party, stage_weight
 
 # training runs: name -> (experiment file suffix, needs force obs, teacher run it distills from)
 TRAININGS = {
@@ -169,23 +171,95 @@ def _results_complete(path: Path, trials: int) -> bool:
 STAGES = ("collect", "train", "eval")
 
 
+def _check_vision_store(task: str, store, preset: Preset) -> None:
+    """A vision study cannot train on a store collected without images."""
+    if store is None or preset.low_dim:
+        return
+    from admitdiff.sim.tasks.base import TaskConfig
+
+    need = [keys.CAMERA_KEYS[c] for c in TaskConfig.load(task).cameras]
+    lacking = [k for k in need if k not in (store.schema or {})]
+    if lacking:
+        raise UserError(f"{store.root}: this demonstration store has no {lacking} images (collected for "
+                        "low-dimensional training); give the vision study its own folder")
+
+
+def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages: tuple[str, ...]) -> list[tuple]:
+    """The stages still to run, in order, as (progress Stage, kind, task, name); done ones are skipped (resume)."""
+    from admitdiff.data import EpisodeStore
+    from admitdiff.data.stats import stats_problem
+
+    todo = []
+    for task in tasks:
+        if task not in keys.TASKS:
+            raise UserError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
+        store_dir = root / "data" / task
+        existing = EpisodeStore.open(store_dir) if (store_dir / "manifest.json").exists() else None
+        _check_vision_store(task, existing, preset)
+        have = existing.num_episodes if existing else 0
+        if "collect" in stages and (have < preset.episodes or stats_problem(existing) is not None):
+            w = stage_weight("collect", n=max(1, preset.episodes - have), workers=preset.workers)
+            todo.append((Stage(f"[{task}] collect {preset.episodes} demonstrations", w), "collect", task, ""))
+        for run in TRAININGS if "train" in stages else ():
+            if not _has_export(root / "runs" / task / run):
+                w = stage_weight("train", n=preset.steps[run], method=run)
+                todo.append((Stage(f"[{task}] train {run} ({preset.steps[run]} steps)", w), "train", task, run))
+        for method, (_, mode) in EVALS.items() if "eval" in stages else ():
+            if not _results_complete(results / f"{task}_{method}", preset.trials):
+                w = stage_weight("eval", n=preset.trials, workers=preset.workers, method=method)
+                todo.append((Stage(f"[{task}] evaluate {method} ({preset.trials} trials, {mode} mode)", w),
+                             "eval", task, method))
+    return todo
+
+
+def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, log, quiet: bool) -> bool:
+    """Run one pending stage; False if it could not run (an evaluation whose training has no export)."""
+    store, runs_root = root / "data" / task, root / "runs" / task
+    if kind == "collect":
+        from admitdiff.demos.collect import CollectConfig, collect
+
+        s = collect(CollectConfig(task=task, episodes=preset.episodes, out=str(store), workers=preset.workers,
+                                  images=not preset.low_dim), progress=not quiet)
+        log(f"[{task}] demonstrations: {s['successes']}/{s['collected']} succeeded in {s.get('wall_s', 0)} s")
+    elif kind == "train":
+        from admitdiff.training.cli import cli_main
+
+        run_dir = runs_root / name
+        resume_args = _resume_args(run_dir)
+        if resume_args:
+            log(f"[{task}] {name}: resuming from {run_dir / 'checkpoints' / 'last.ckpt'}")
+        quiet_args = ["--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"] \
+            if quiet else []
+        cli_main(train_overrides(task, name, preset, store, run_dir, runs_root) + quiet_args + resume_args)
+    else:
+        from admitdiff.evaluation.rollout import evaluate
+
+        run, mode = EVALS[name]
+        if not _has_export(runs_root / run):  # only without the train stage
+            log(f"[{task}] not evaluating {name}: {runs_root / run} has no export (train it first)")
+            return False
+        evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
+                 out=results / f"{task}_{name}", video=True, progress=not quiet)
+    return True
+
+
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
-              log=print, stages: tuple[str, ...] = STAGES) -> dict:
+              log=print, stages: tuple[str, ...] = STAGES, quiet: bool = False) -> dict:
     """Run (or resume) the study; returns {"report": path, "results": folder of the cells, "timings": this
     run's stage seconds, "all_timings": every run's (also in ``<root>/timings.json``), "summaries": {...}}.
 
     ``stages`` (a subset of :data:`STAGES`) runs only those stages, e.g. ("collect", "train") to train now and
     evaluate later (a later stage needs the earlier ones' outputs on disk). The report covers whatever
-    results exist."""
+    results exist. One overall progress line (``admitdiff.progress``) shows the stages done, the elapsed time
+    and the time left; ``quiet`` also turns off each stage's own bars and the third-party messages a user can
+    do nothing about (``admitdiff demo``)."""
     bad = sorted(set(stages) - set(STAGES))
     if bad or not stages:
-        raise ValueError(f"stages must be a non-empty subset of {list(STAGES)}, got {list(stages)}")
-    from admitdiff.data import EpisodeStore
-    from admitdiff.demos.collect import CollectConfig, collect
-    from admitdiff.evaluation.report import build_report
-    from admitdiff.evaluation.rollout import evaluate
-    from admitdiff.training.cli import cli_main
+        raise UserError(f"stages must be a non-empty subset of {list(STAGES)}, got {list(stages)}")
+    from admitdiff.evaluation.report import build_report, find_runs
 
+    if quiet:
+        quiet_third_party()
     root = Path(root)
     results = Path(results) if results else root / "results"
     timings: dict[str, float] = {}
@@ -200,51 +274,18 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         tmp.write_text(json.dumps(all_timings, indent=1))
         tmp.replace(timings_path)
 
-    summaries: dict[str, dict] = {}
-    for task in tasks:
-        if task not in keys.TASKS:
-            raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
-        store = root / "data" / task
-        t0 = time.perf_counter()
-        existing = EpisodeStore.open(store) if (store / "manifest.json").exists() else None
-        have = existing.num_episodes if existing else 0
-        if have and not preset.low_dim:  # a vision study cannot train on a store collected without images
-            from admitdiff.sim.tasks.base import TaskConfig
-
-            need = [keys.CAMERA_KEYS[c] for c in TaskConfig.load(task).cameras]
-            lacking = [k for k in need if k not in (existing.schema or {})]
-            if lacking:
-                raise ValueError(f"{store}: this demonstration store has no {lacking} images (collected for "
-                                 "low-dimensional training); give the vision study its own folder")
-        if have < preset.episodes and "collect" in stages:
-            log(f"[{task}] collecting {preset.episodes} demonstrations ({preset.workers} workers)")
-            s = collect(CollectConfig(task=task, episodes=preset.episodes, out=str(store), workers=preset.workers,
-                                      images=not preset.low_dim))
-            log(f"[{task}] demonstrations: {s['successes']}/{s['collected']} succeeded in {s.get('wall_s', 0)} s")
-            record(f"{task}/collect", time.perf_counter() - t0)
-        runs_root = root / "runs" / task
-        for run in TRAININGS:
-            run_dir = runs_root / run
-            if _has_export(run_dir) or "train" not in stages:
-                continue
-            resume_args = _resume_args(run_dir)
-            log(f"[{task}] training {run} ({preset.steps[run]} steps{', resuming' if resume_args else ''})")
-            t0 = time.perf_counter()
-            cli_main(train_overrides(task, run, preset, store, run_dir, runs_root) + resume_args)
-            record(f"{task}/train/{run}", time.perf_counter() - t0)
-        for method, (run, mode) in EVALS.items():
-            out = results / f"{task}_{method}"
-            if not _results_complete(out, preset.trials) and "eval" in stages:
-                if not _has_export(runs_root / run):  # only without the train stage
-                    log(f"[{task}] not evaluating {method}: {runs_root / run} has no export (train it first)")
-                    continue
-                log(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)")
+    plan = _pending(tasks, preset, root, results, tuple(stages))
+    progress = StudyProgress([p[0] for p in plan], desc=f"study {preset.name}", log=log)
+    try:
+        for stage, kind, task, name in plan:
+            with progress.stage(stage):
                 t0 = time.perf_counter()
-                evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
-                         out=out, video=True)
-                record(f"{task}/eval/{method}", time.perf_counter() - t0)
-            if (out / "summary.json").is_file():
-                summaries[f"{task}/{method}"] = json.loads((out / "summary.json").read_text())
-    report = build_report([results], results / "report")
-    return {"report": str(report), "results": str(results), "timings": timings, "all_timings": all_timings,
-            "summaries": summaries}
+                if _run_stage(kind, task, name, preset, root, results, progress.log, quiet):
+                    record(f"{task}/{kind}" + (f"/{name}" if name else ""), time.perf_counter() - t0)
+    finally:
+        progress.close()
+    summaries = {f"{t}/{m}": json.loads((results / f"{t}_{m}" / "summary.json").read_text())
+                 for t in tasks for m in EVALS if (results / f"{t}_{m}" / "summary.json").is_file()}
+    report = build_report([results], results / "report") if find_runs([results])[0] else None
+    return {"report": str(report) if report else None, "results": str(results), "timings": timings,
+            "all_timings": all_timings, "summaries": summaries}

@@ -51,23 +51,23 @@ class StudyProgress:
         from tqdm import tqdm
 
         self.stages = stages
-        self.log = log
         self.done = 0
         self.t0 = time.perf_counter()
         total = sum(s.weight_s for s in stages) or 1.0
-        self.bar = tqdm(total=total, desc=desc, disable=not enabled or not stages, leave=True,
-                        bar_format="{desc} | {postfix} | {elapsed} elapsed, ~{remaining} left")
-        self.bar.set_postfix_str(f"0/{len(stages)} stages")
+        self.enabled = enabled and bool(stages)
+        self.bar = tqdm(total=total, desc=desc, disable=not self.enabled, leave=True,
+                        bar_format="{desc} | {elapsed} elapsed, ~{remaining} left")
+        # with a live bar, messages go above it (tqdm.write) instead of breaking its line
+        self.log = self.bar.write if self.enabled and log is print else log
 
     @contextlib.contextmanager
     def stage(self, s: Stage):
         self.log(f"{s.label}: stage {self.done + 1}/{len(self.stages)}, {_hms(time.perf_counter() - self.t0)} "
                  f"elapsed, ~{_hms(self.remaining_s())} left")
-        self.bar.set_description_str(s.label)
+        self.bar.set_description_str(f"{s.label} [{self.done + 1}/{len(self.stages)}]")
         yield
         self.done += 1
         self.bar.update(s.weight_s)
-        self.bar.set_postfix_str(f"{self.done}/{len(self.stages)} stages")
 
     def remaining_s(self) -> float:
         """Weights left, scaled by the measured rate (seconds per weight second) once a stage is done."""
@@ -100,6 +100,8 @@ _QUIET_WARNINGS = (
 def quiet_third_party() -> None:
     """Silence the third-party warnings and info lines listed here (Lightning's tips, GPU/TPU lines, model
     summaries stay in each run's logs); admitdiff's own warnings still show."""
+    import lightning.pytorch  # noqa: F401  (it sets its loggers to INFO when imported: import it first)
+
     for pattern in _QUIET_WARNINGS:
         warnings.filterwarnings("ignore", message=pattern)
     for name in ("lightning.pytorch", "lightning.fabric", "lightning"):

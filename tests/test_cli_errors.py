@@ -3,7 +3,7 @@ written; ``--debug`` shows the traceback. Table-driven over the bad inputs a new
 
 from __future__ import annotations
 
-import shutil
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +22,13 @@ def _run(argv, capfd) -> tuple[int, str]:
     except SystemExit as e:          # argparse's own exits (bad choice, bad count)
         rc = e.code
     return rc, capfd.readouterr().err
+
+
+def _run_process(argv) -> tuple[int, str]:
+    """``python -m admitdiff <argv>`` (LightningCLI's logging wants a process of its own); (status, stderr)."""
+    r = subprocess.run([sys.executable, "-m", "admitdiff", *map(str, argv)], capture_output=True, text=True,
+                       timeout=300, env={**os.environ, "WANDB_MODE": "offline"})
+    return r.returncode, r.stderr
 
 
 def _assert_user_error(rc: int, err: str, *names: str) -> None:
@@ -127,3 +134,60 @@ def test_help_shows_defaults_choices_and_version():
     v = subprocess.run([sys.executable, "-m", "admitdiff", "--version"], capture_output=True, text=True)
     from admitdiff import __version__
     assert v.returncode == 0 and v.stdout.strip() == f"admitdiff {__version__}"
+
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+def _experiment_yaml(tmp_path, edit) -> Path:
+    """conf/experiment/drawer_admitdiff_teacher.yaml in tmp_path (its ../ includes made absolute), edited."""
+    text = (CONF / "experiment" / "drawer_admitdiff_teacher.yaml").read_text().replace("../", f"{CONF}/")
+    raw = yaml.safe_load(text)
+    edit(raw)
+    path = tmp_path / "exp.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+FIT_CASES = {
+    # name: (edit of the experiment config, extra CLI args, words the line must name)
+    "unknown data field": (lambda r: r["data"].update(batch_sise=8), [], ["batch_sise"]),
+    "wrong type": (lambda r: r["data"].update(batch_size="many"), [], ["batch_size"]),
+    "missing store": (lambda r: r["data"].update(data_root="{tmp}/nowhere"), [], ["nowhere", "admitdiff collect"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(FIT_CASES))
+def test_fit_refuses_a_bad_config_in_one_line(case, tmp_path):
+    edit, extra, names = FIT_CASES[case]
+
+    def fix(raw):
+        edit(raw)
+        raw["data"]["data_root"] = raw["data"]["data_root"].replace("{tmp}", str(tmp_path))
+        raw["run_dir"] = str(tmp_path / "run")
+
+    cfg = _experiment_yaml(tmp_path, fix)
+    rc, err = _run_process(["fit", "-c", cfg, "--trainer.max_steps", "1", *extra])
+    _assert_user_error(rc, err, *[n.replace("{tmp}", str(tmp_path)) for n in names])
+    assert not (tmp_path / "run" / "export").exists()
+
+
+def test_fit_refuses_the_wrench_of_a_force_blind_store(tmp_path):
+    """An import without a wrench (``dataset import --no-force``) holds zeros there: a force-aware policy must
+    not train on it."""
+    from admitdiff.data import EpisodeMeta, EpisodeStore, compute_stats
+    from admitdiff.data.synthetic import make_episode
+
+    store = EpisodeStore.create(tmp_path / "blind", "drawer")
+    for e in range(2):
+        store.append_episode(make_episode(e, 24), EpisodeMeta(seed=e, success=True, task="drawer",
+                                                              info={"source": {"force": "absent (zeros)"}}))
+    compute_stats(store)
+
+    def fix(raw):
+        raw["data"].update(data_root=str(tmp_path / "blind"), obs_keys=["ee_pos", "ee_rot6d", "fingers", "wrench"])
+        raw["model"]["init_args"]["policy"]["cameras"] = []
+        raw["run_dir"] = str(tmp_path / "run")
+
+    rc, err = _run_process(["fit", "-c", _experiment_yaml(tmp_path, fix), "--trainer.max_steps", "1"])
+    _assert_user_error(rc, err, "without a wrench", "DP, CP")

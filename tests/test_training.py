@@ -303,10 +303,16 @@ def test_cli_fit_writes_checkpoint_offline_wandb_run_and_export(store_root, tmp_
 def _print_config(args: list[str]) -> str:
     from admitdiff.training.cli import cli_main
 
+    from admitdiff.errors import UserError
+
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        with pytest.raises(SystemExit) as exc:
-            cli_main(args + ["--print_config"])
+        try:
+            with pytest.raises(SystemExit) as exc:
+                cli_main(args + ["--print_config"])
+        except UserError as e:          # a bad argument or field: one line (the CLI prints it, status 2)
+            assert "\n" not in str(e)
+            return "ERROR:" + str(e)
     return out.getvalue() if exc.value.code in (0, None) else "ERROR:" + err.getvalue()
 
 

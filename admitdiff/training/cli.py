@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import importlib
 import os
+import sys
+from argparse import ArgumentError
 from pathlib import Path
 from typing import Any, Optional
 
@@ -25,8 +27,9 @@ from lightning.pytorch.cli import LightningCLI
 from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info
 
+from admitdiff.errors import UserError
 from admitdiff.training import resume
-from admitdiff.training.datamodule import WindowDataModule
+from admitdiff.training.datamodule import WindowDataModule, check_data
 from admitdiff.training.modules import PolicyModule
 
 
@@ -42,6 +45,17 @@ class AdmitDiffCLI(LightningCLI):
     def add_arguments_to_parser(self, parser) -> None:
         parser.add_argument("--run_dir", type=Optional[str], default=None,
                             help="directory of this run (default_root_dir, checkpoints, logger save_dir, export)")
+
+    def parse_arguments(self, parser, args) -> None:
+        """LightningCLI's parsing, then the data checks that need no class (``datamodule.check_data``): a missing
+        or force-blind demonstration store is refused here, before the seed, the trainer or a tracking run start."""
+        super().parse_arguments(parser, args)
+        sub = self.config.get("subcommand")
+        cfg = self.config.get(sub) if sub else self.config
+        data = cfg.get("data") if cfg is not None else None
+        data = data.get("init_args", data) if isinstance(data, Namespace) else None
+        if data is not None and data.get("data_root"):
+            check_data(data.get("data_root"), data.get("obs_keys") or ())
 
     def before_instantiate_classes(self) -> None:
         cfg = self.config.get(self.subcommand) if self.subcommand else self.config
@@ -112,13 +126,25 @@ def _continue_tracking(cls: type, init: Namespace, previous: Any) -> None:
 
 
 def cli_main(args: list[str] | None = None, run: bool = True) -> AdmitDiffCLI:
+    """Run LightningCLI on ``args`` (default: the command line). A bad argument or config field (jsonargparse's
+    ``ArgumentError``) becomes a one-line :class:`UserError`. ``sys.argv`` is hidden while ``args`` are given,
+    so LightningCLI does not warn that it got both (``admitdiff demo`` calls this in-process)."""
     os.environ.setdefault("WANDB_MODE", "offline")
-    return AdmitDiffCLI(
-        model_class=PolicyModule, datamodule_class=WindowDataModule, subclass_mode_model=True,
-        args=args, run=run, seed_everything_default=0, auto_configure_optimizers=False,
-        save_config_kwargs={"overwrite": True},
-        parser_kwargs={"parser_mode": "yaml"},
-    )
+    saved = sys.argv
+    if args is not None:
+        sys.argv = saved[:1]
+    try:
+        return AdmitDiffCLI(
+            model_class=PolicyModule, datamodule_class=WindowDataModule, subclass_mode_model=True,
+            args=args, run=run, seed_everything_default=0, auto_configure_optimizers=False,
+            save_config_kwargs={"overwrite": True},
+            parser_kwargs={"parser_mode": "yaml", "exit_on_error": False},
+        )
+    except ArgumentError as e:
+        text = "; ".join(line.strip() for line in str(e).splitlines() if line.strip())
+        raise UserError(f"{text} (see admitdiff {args[0] if args else 'fit'} --help)") from e
+    finally:
+        sys.argv = saved
 
 
 def fit_main(args: list[str] | None = None) -> AdmitDiffCLI:

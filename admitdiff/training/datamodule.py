@@ -7,6 +7,7 @@ Batches are TensorDicts of batch size [B] with the obs keys (B, To, ...), ``keys
 from __future__ import annotations
 
 import random
+from pathlib import Path
 from typing import Sequence
 
 import lightning as L
@@ -67,6 +68,30 @@ def store_stats(store: EpisodeStore) -> dict[str, torch.Tensor]:
     return stats
 
 
+def check_data(root: str, obs_keys: Sequence[str] = ()) -> EpisodeStore:
+    """The store at ``root``, or a one-line :class:`UserError`: no store there, or a force-blind store for a
+    policy that observes the wrench. The CLI calls it before it starts anything; :meth:`WindowDataModule.setup`
+    too."""
+    if not (Path(root) / "manifest.json").is_file():
+        raise UserError(f"data.data_root {root}: no demonstration store there (no manifest.json); collect one with "
+                        f"`admitdiff collect --task <task> --out {root}` or import one with `admitdiff dataset import`")
+    store = EpisodeStore.open(root)
+    if keys.WRENCH in obs_keys:
+        _refuse_force_blind(store, store.episode_indices())
+    return store
+
+
+def _refuse_force_blind(store: EpisodeStore, episodes: list[int]) -> None:
+    """A store imported without a wrench (``admitdiff dataset import --no-force``) holds zeros there: a policy
+    that observes the wrench must not train on it."""
+    blind = [i for i in episodes
+             if str(store.episode_meta(i).get("info", {}).get("source", {}).get("force", "")).startswith("absent")]
+    if blind:
+        raise UserError(f"data.data_root {store.root}: {len(blind)} episodes were imported without a wrench "
+                        f"(zeros), but data.obs_keys asks for {keys.WRENCH!r}; train a force-blind method (DP, CP) "
+                        "or drop the wrench from the observations")
+
+
 class WindowDataModule(L.LightningDataModule):
     """Args:
         data_root: episode store directory (with ``stats.safetensors``).
@@ -107,11 +132,12 @@ class WindowDataModule(L.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is not None:
             return
-        store = EpisodeStore.open(self.data_root)
+        store = check_data(self.data_root, self.obs_keys)
         self.task = store.task
         episodes = store.episode_indices(None if self.include_failed else True)
         if not episodes:
-            raise ValueError(f"no {'' if self.include_failed else 'successful '}episodes in {self.data_root}")
+            raise UserError(f"data.data_root {self.data_root}: no {'' if self.include_failed else 'successful '}"
+                            "episodes in this store")
         self.train_episodes, self.val_episodes = split_episodes(episodes, self.val_fraction, self.split_seed)
         kw = dict(obs_horizon=self.obs_horizon, pred_horizon=self.pred_horizon, action_horizon=self.action_horizon)
         self.train_set = WindowDataset(store, self.obs_keys, self.action_key, episodes=self.train_episodes, **kw)
