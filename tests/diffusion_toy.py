@@ -81,17 +81,18 @@ def teacher_denoiser(net: nn.Module):
     return lambda x, sigma, cond: edm.edm_denoise(net, x, sigma, cond, SIGMA_DATA)
 
 
-@functools.lru_cache(maxsize=1)
-def trained_teacher(steps: int = 1500, batch: int = 256) -> ToyNet:
-    """EDM teacher trained with the real EDM loss (weighted L2, EDM weighting). Cached per session."""
+def train_teacher(sample=None, steps: int = 1500, batch: int = 256, metric: str = "l2") -> ToyNet:
+    """EDM teacher trained with the real EDM loss (``metric``: weighted L2, or the paper's pseudo-Huber) on draws
+    of ``sample(n, generator)`` (default: this module's 50/50 mixture)."""
+    sample = sample or sample_data
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
     net = ToyNet()
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     sched = cosine(opt, steps)
     for _ in range(steps):
-        per = edm.edm_training_loss(teacher_denoiser(net), sample_data(batch, g), None, HEADS, SIGMA_DATA,
-                                    -1.2, 1.2, 0.005, WEIGHTING, generator=g)
+        per = edm.edm_training_loss(teacher_denoiser(net), sample(batch, g), None, HEADS, SIGMA_DATA,
+                                    -1.2, 1.2, 0.005, WEIGHTING, generator=g, metric=metric)
         loss = per["xy"].mean()
         opt.zero_grad()
         loss.backward()
@@ -99,6 +100,32 @@ def trained_teacher(steps: int = 1500, batch: int = 256) -> ToyNet:
         sched.step()
     net.requires_grad_(False)
     return net.eval()
+
+
+@functools.lru_cache(maxsize=1)
+def trained_teacher(steps: int = 1500, batch: int = 256) -> ToyNet:
+    """:func:`train_teacher` on the 50/50 mixture. Cached per session."""
+    return train_teacher(sample_data, steps, batch)
+
+
+def distill(student: nn.Module, target: nn.Module, teacher: nn.Module, sample, steps: int, dsm_weighting: str,
+            g: torch.Generator) -> None:
+    """CTM distillation as the policy trains it: L_CTM (pseudo-Huber) + L_DSM (EDM's L2, ``dsm_weighting``),
+    the target network an EMA (0.95) of the student; ``steps`` Adam steps on ``sample(256, g)``."""
+    grid = ctm.ctm_grid(40, SIGMA_MIN, SIGMA_MAX, 7.0)
+    opt = torch.optim.Adam(student.parameters(), lr=1e-3)
+    sched = cosine(opt, steps)
+    for _ in range(steps):
+        x0 = sample(256, g)
+        l_ctm = ctm.ctm_losses(jump_fn(student), jump_fn(target), lambda x, s: teacher_denoiser(teacher)(x, s, None),
+                               x0, grid, 1, HEADS, 0.005, generator=g)["xy"].mean()
+        l_dsm = edm.edm_training_loss(lambda x, s, c: ctm.ctm_g(student, x, s, s, c, SIGMA_DATA), x0, None, HEADS,
+                                      SIGMA_DATA, -1.2, 1.2, 0.005, dsm_weighting, generator=g)["xy"].mean()
+        opt.zero_grad()
+        (l_ctm + l_dsm).backward()
+        opt.step()
+        sched.step()
+        ctm.ema_update_(target, student, 0.95)
 
 
 def jump_fn(net: nn.Module):

@@ -12,8 +12,8 @@ from admitdiff import keys
 from admitdiff.models.normalizer import unit_stats
 from admitdiff.models import AdmitDiffPolicy, CTMConfig, PolicyConfig, UNetConfig, ctm, edm
 from admitdiff.models.config import EncoderConfig
-from diffusion_toy import (HEADS, SIGMA_DATA, SIGMA_MAX, SIGMA_MIN, ToyNet, cosine, jump_fn, mode_stats, one_step,
-                           sample_data, teacher_denoiser, trained_teacher)
+from diffusion_toy import (HEADS, SIGMA_MAX, SIGMA_MIN, ToyNet, distill, jump_fn, mode_stats, one_step, sample_data,
+                           teacher_denoiser, trained_teacher)
 
 MU, S = 0.3, 0.2   # analytic Gaussian data N(MU, S^2)
 DSM_WEIGHTING = CTMConfig().dsm_weighting   # the student's L_DSM weighting by default: none
@@ -175,23 +175,10 @@ def test_one_step_student_recovers_both_modes_and_improves_with_training():
     target.requires_grad_(False)
     x_T = SIGMA_MAX * torch.randn(2000, 1, 2, generator=torch.Generator().manual_seed(11))
     before = mode_stats(one_step(student, x_T))   # = one Euler step of the teacher: the blurred mean
-    grid = ctm.ctm_grid(40, SIGMA_MIN, SIGMA_MAX, 7.0)
-    steps = 1500   # 1000 with the L2 L_DSM (near inert on this toy, as on the drawer): far 0.12 (0.09 at 1500)
-    opt = torch.optim.Adam(student.parameters(), lr=1e-3)
-    sched = cosine(opt, steps)
-    for _ in range(steps):
-        x0 = sample_data(256, g)
-        l_ctm = ctm.ctm_losses(jump_fn(student), jump_fn(target), lambda x, s: teacher_denoiser(teacher)(x, s, None),
-                               x0, grid, 1, HEADS, 0.005, generator=g)["xy"].mean()
-        # L_DSM as the policy trains it: EDM's L2, unweighted (ctm.dsm_weighting: none). lambda(sigma)-weighted, the
-        # L2 (~1/sigma^2 at small sigma) swamps L_CTM and the long jump stays the blurred mean (mean_err 0.31)
-        l_dsm = edm.edm_training_loss(lambda x, s, c: ctm.ctm_g(student, x, s, s, c, SIGMA_DATA), x0, None, HEADS,
-                                      SIGMA_DATA, -1.2, 1.2, 0.005, DSM_WEIGHTING, generator=g)["xy"].mean()
-        opt.zero_grad()
-        (l_ctm + l_dsm).backward()
-        opt.step()
-        sched.step()
-        ctm.ema_update_(target, student, 0.95)
+    # L_DSM as the policy trains it: EDM's L2, unweighted (ctm.dsm_weighting: none). lambda(sigma)-weighted, the
+    # L2 (~1/sigma^2 at small sigma) swamps L_CTM and the long jump stays the blurred mean (mean_err 0.31).
+    # 1500 steps: with the L2 L_DSM (near inert on this toy, as on the drawer) 1000 left far at 0.12 (0.09 at 1500)
+    distill(student, target, teacher, sample_data, 1500, DSM_WEIGHTING, g)
     after = mode_stats(one_step(student, x_T))
     assert before["far"] > 0.2 and before["mean_err"] > 0.15, before
     assert 0.4 <= after["frac1"] <= 0.6, after

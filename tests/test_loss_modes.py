@@ -24,9 +24,8 @@ import pytest
 import torch
 from torch import Tensor
 
-from admitdiff.models import CTMConfig, ctm, edm
-from diffusion_toy import (HEADS, SIGMA_DATA, SIGMA_MAX, SIGMA_MIN, ToyNet, cosine, jump_fn, one_step,
-                           teacher_denoiser)
+from admitdiff.models import CTMConfig, edm
+from diffusion_toy import SIGMA_MAX, ToyNet, distill, one_step, teacher_denoiser, train_teacher
 
 pytestmark = pytest.mark.slow   # ~20 s (teacher) and ~40 s (student) on one core
 
@@ -56,22 +55,9 @@ def per_mode(x: Tensor) -> dict[str, float]:
 
 
 @functools.lru_cache(maxsize=2)
-def teacher(metric: str = "l2", steps: int = 1500, batch: int = 256) -> ToyNet:
+def teacher(metric: str = "l2") -> ToyNet:
     """EDM teacher trained by the real loss with ``metric`` as the score-matching distance (EDM weighting)."""
-    torch.manual_seed(0)
-    g = torch.Generator().manual_seed(0)
-    net = ToyNet()
-    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    sched = cosine(opt, steps)
-    for _ in range(steps):
-        per = edm.edm_training_loss(teacher_denoiser(net), sample_data(batch, g), None, HEADS, SIGMA_DATA,
-                                    -1.2, 1.2, 0.005, "edm", generator=g, metric=metric)
-        opt.zero_grad()
-        per["xy"].mean().backward()
-        opt.step()
-        sched.step()
-    net.requires_grad_(False)
-    return net.eval()
+    return train_teacher(sample_data, metric=metric)
 
 
 def _noise() -> Tensor:
@@ -84,13 +70,11 @@ def _heun(net: ToyNet) -> Tensor:
 
 def test_teacher_reproduces_unequal_mode_weights_and_widths():
     st = per_mode(_heun(teacher("l2")))
-    print("teacher (L2)", st)
     assert abs(st["frac1"] - 0.25) < 4 * SE_MASS, st
     for i in range(2):
         assert st[f"mean_err{i}"] < 4 * float(SE_MEAN[i]), (i, st)
         assert abs(st[f"std{i}"] / float(STD[i]) - 1) < 0.15, (i, st)     # widths: measured within 5 %
     huber = per_mode(_heun(teacher("pseudo_huber")))
-    print("teacher (pseudo-Huber)", huber)
     assert huber["frac1"] < 0.25 - 15 * SE_MASS, huber   # the median estimator: measured 0.10
 
 
@@ -105,23 +89,8 @@ def test_one_step_student_reproduces_unequal_mode_weights():
     target = ToyNet(two_time=True)
     target.load_state_dict(student.state_dict())
     target.requires_grad_(False)
-    grid = ctm.ctm_grid(40, SIGMA_MIN, SIGMA_MAX, 7.0)
-    steps, weighting = 2000, CTMConfig().dsm_weighting
-    opt = torch.optim.Adam(student.parameters(), lr=1e-3)
-    sched = cosine(opt, steps)
-    for _ in range(steps):
-        x0 = sample_data(256, g)
-        l_ctm = ctm.ctm_losses(jump_fn(student), jump_fn(target), lambda x, s: teacher_denoiser(tch)(x, s, None),
-                               x0, grid, 1, HEADS, 0.005, generator=g)["xy"].mean()
-        l_dsm = edm.edm_training_loss(lambda x, s, c: ctm.ctm_g(student, x, s, s, c, SIGMA_DATA), x0, None, HEADS,
-                                      SIGMA_DATA, -1.2, 1.2, 0.005, weighting, generator=g)["xy"].mean()
-        opt.zero_grad()
-        (l_ctm + l_dsm).backward()
-        opt.step()
-        sched.step()
-        ctm.ema_update_(target, student, 0.95)
+    distill(student, target, tch, sample_data, 2000, CTMConfig().dsm_weighting, g)
     st = per_mode(one_step(student, _noise()))
-    print("student", st)
     assert abs(st["frac1"] - 0.25) < 4 * SE_MASS, st         # measured 0.245
     for i in range(2):                                        # measured 0.012, 0.024
         assert st[f"mean_err{i}"] < 4 * float(SE_MEAN[i]) + float(STD[i]) / 4, (i, st)
