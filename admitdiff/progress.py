@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -54,7 +55,8 @@ class StudyProgress:
         self.done = 0
         self.t0 = time.perf_counter()
         total = sum(s.weight_s for s in stages) or 1.0
-        self.enabled = enabled and bool(stages)
+        # a live line in a terminal; in a log file (CI) the per-stage lines below say the same, once each
+        self.enabled = enabled and bool(stages) and sys.stderr.isatty()
         self.bar = tqdm(total=total, desc=desc, disable=not self.enabled, leave=True,
                         bar_format="{desc} | {elapsed} elapsed, ~{remaining} left")
         # with a live bar, messages go above it (tqdm.write) instead of breaking its line
