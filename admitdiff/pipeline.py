@@ -199,15 +199,15 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
         have = existing.num_episodes if existing else 0
         if "collect" in stages and (have < preset.episodes or stats_problem(existing) is not None):
             w = stage_weight("collect", n=max(1, preset.episodes - have), workers=preset.workers)
-            todo.append((Stage(f"[{task}] collect {preset.episodes} demonstrations", w), "collect", task, ""))
+            todo.append((Stage(f"[{task}] collecting {preset.episodes} demonstrations", w), "collect", task, ""))
         for run in TRAININGS if "train" in stages else ():
             if not _has_export(root / "runs" / task / run):
                 w = stage_weight("train", n=preset.steps[run], method=run)
-                todo.append((Stage(f"[{task}] train {run} ({preset.steps[run]} steps)", w), "train", task, run))
+                todo.append((Stage(f"[{task}] training {run} ({preset.steps[run]} steps)", w), "train", task, run))
         for method, (_, mode) in EVALS.items() if "eval" in stages else ():
             if not _results_complete(results / f"{task}_{method}", preset.trials):
                 w = stage_weight("eval", n=preset.trials, workers=preset.workers, method=method)
-                todo.append((Stage(f"[{task}] evaluate {method} ({preset.trials} trials, {mode} mode)", w),
+                todo.append((Stage(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)", w),
                              "eval", task, method))
     return todo
 
@@ -256,7 +256,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     bad = sorted(set(stages) - set(STAGES))
     if bad or not stages:
         raise UserError(f"stages must be a non-empty subset of {list(STAGES)}, got {list(stages)}")
-    from admitdiff.evaluation.report import build_report, find_runs
+    from admitdiff.evaluation.report import build_report
 
     if quiet:
         quiet_third_party()
@@ -286,6 +286,6 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         progress.close()
     summaries = {f"{t}/{m}": json.loads((results / f"{t}_{m}" / "summary.json").read_text())
                  for t in tasks for m in EVALS if (results / f"{t}_{m}" / "summary.json").is_file()}
-    report = build_report([results], results / "report") if find_runs([results])[0] else None
-    return {"report": str(report) if report else None, "results": str(results), "timings": timings,
-            "all_timings": all_timings, "summaries": summaries}
+    report = build_report([results], results / "report")   # lists what is missing when a stage was left out
+    return {"report": str(report), "results": str(results), "timings": timings, "all_timings": all_timings,
+            "summaries": summaries}
