@@ -12,7 +12,8 @@ import sys
 from pathlib import Path
 
 from admitdiff import __version__
-from admitdiff.errors import EXIT_USER_ERROR, UserError
+from admitdiff.keys import TASKS
+from admitdiff.errors import EXIT_USER_ERROR, UserError, one_line
 
 DESCRIPTION = """\
 admitdiff learns force-aware, compliant manipulation policies from demonstrations (the AdmitDiff Policy):
@@ -22,7 +23,7 @@ evaluate them with admittance control against Diffusion Policy and Consistency P
 
 Start with `admitdiff demo` (the whole study on one task) or `admitdiff demo --preset smoke` (one minute)."""
 
-TASK_NAMES = ("insertion", "door", "drawer", "wipe", "draw")   # keys.TASKS (checked in build_parser)
+TASK_NAMES = TASKS   # the --task choices
 
 
 class _Parser(argparse.ArgumentParser):
@@ -298,7 +299,7 @@ def _add_demo_command(sub) -> None:
 
     dm = _sub(sub, "demo", "the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
     dm.add_argument("--preset", choices=sorted(PRESETS), default="demo",
-                    help="demo: ~16 min on 2 CPU cores; smoke: a minute (tests); study: 50 demos / 20 trials "
+                    help="demo: ~16 min on 2 CPU cores; smoke: a few minutes (CI and the tests); study: 50 demos / 20 trials "
                          "(tools/reproduce.py); long: the study with 3x the teacher and DP steps; full: larger "
                          "networks, longer training")
     dm.add_argument("--task", default="drawer", choices=TASK_NAMES, help="the task")
@@ -309,16 +310,13 @@ def _add_demo_command(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from admitdiff import keys
-
-    assert TASK_NAMES == keys.TASKS, "cli.TASK_NAMES must list keys.TASKS"
     p = _Parser(prog="admitdiff", description=DESCRIPTION, formatter_class=_Help)
     p.add_argument("--version", action="version", version=f"admitdiff {__version__}")
     p.add_argument("--debug", action="store_true", help="show the traceback of a user error too")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name, what in LIGHTNING_COMMANDS.items():  # listed for --help; handled by LightningCLI in main()
         sub.add_parser(name, help=f"{what} (LightningCLI): admitdiff {name} -c conf/experiment/<task>_<method>.yaml "
-                                  "[--print_config] [overrides]; admitdiff {name} --help for its options", add_help=False)
+                                  f"[--print_config] [overrides]; admitdiff {name} --help for its options", add_help=False)
     _add_demo_command(sub)
     _add_sim_commands(sub)
     _add_eval_commands(sub)
@@ -328,10 +326,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 LIGHTNING_COMMANDS = {"fit": "train a policy", "validate": "the validation loss of a checkpoint",
                       "test": "the test loss of a checkpoint"}
-
-
-def _one_line(e: BaseException) -> str:
-    return "; ".join(line.strip() for line in str(e).splitlines() if line.strip()) or type(e).__name__
 
 
 def _run_lightning(argv: list[str]) -> int:
@@ -356,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as e:
         if debug:
             raise
-        print(f"admitdiff{' ' + command if command else ''}: error: {_one_line(e)}", file=sys.stderr)
+        print(f"admitdiff{' ' + command if command else ''}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("admitdiff: interrupted (a rerun resumes)", file=sys.stderr)

@@ -17,3 +17,9 @@ class UserError(ValueError):
 
 
 EXIT_USER_ERROR = 2   # the exit status of a user's mistake (argparse uses the same)
+
+
+def one_line(err: BaseException | str) -> str:
+    """A message on one line: its non-empty lines, stripped, joined with "; " (the exception's type if empty)."""
+    text = "; ".join(line.strip() for line in str(err).splitlines() if line.strip())
+    return text or type(err).__name__

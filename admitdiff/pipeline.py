@@ -194,7 +194,7 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
         if task not in keys.TASKS:
             raise UserError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
         store_dir = root / "data" / task
-        existing = EpisodeStore.open(store_dir) if (store_dir / "manifest.json").exists() else None
+        existing = EpisodeStore.open(store_dir) if EpisodeStore.exists(store_dir) else None
         _check_vision_store(task, existing, preset)
         have = existing.num_episodes if existing else 0
         if "collect" in stages and (have < preset.episodes or stats_problem(existing) is not None):
@@ -256,6 +256,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     bad = sorted(set(stages) - set(STAGES))
     if bad or not stages:
         raise UserError(f"stages must be a non-empty subset of {list(STAGES)}, got {list(stages)}")
+    from admitdiff.data.store import atomic_write_bytes
     from admitdiff.evaluation.report import build_report
 
     if quiet:
@@ -269,10 +270,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
 
     def record(stage: str, seconds: float) -> None:
         timings[stage] = all_timings[stage] = round(seconds, 1)
-        root.mkdir(parents=True, exist_ok=True)
-        tmp = timings_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(all_timings, indent=1))
-        tmp.replace(timings_path)
+        atomic_write_bytes(timings_path, json.dumps(all_timings, indent=1).encode())
 
     plan = _pending(tasks, preset, root, results, tuple(stages))
     progress = StudyProgress([p[0] for p in plan], desc=f"study {preset.name}", log=log)

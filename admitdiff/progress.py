@@ -5,7 +5,7 @@ Each stage has a weight: its expected duration in seconds on the 2-core machine 
 left, which scales the remaining weights by the rate measured so far, so it adapts to a faster or slower
 machine after the first stage::
 
-    study [drawer] train dp (2000 steps)   4/10 stages | 05:12 elapsed, ~09:40 left
+    [drawer] training dp (2000 steps) [4/10] | 05:12 elapsed, ~09:40 left
 
 Stages print one line each as they start (``log``), so the output reads as a log in a file and as a live
 line in a terminal.
@@ -28,7 +28,7 @@ EVAL_S_PER_TRIAL = {"dp": 17.0, "student": 4.0}
 
 @dataclass(frozen=True)
 class Stage:
-    label: str           # e.g. "[drawer] train dp (2000 steps)"
+    label: str           # e.g. "[drawer] training dp (2000 steps)"
     weight_s: float      # expected seconds
 
 

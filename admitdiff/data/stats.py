@@ -24,7 +24,8 @@ from torch import Tensor
 
 from admitdiff import keys
 from admitdiff.data.store import (IMAGE_KEYS, MANIFEST_FILE, STATS_FILE, EpisodeStore, StoreCorruptError,
-                                  _atomic_write_bytes)
+                                  atomic_write_bytes)
+from admitdiff.errors import one_line
 
 __all__ = ["compute_stats", "save_stats", "load_stats", "slice_stats", "stats_problem", "STAT_NAMES"]
 
@@ -97,7 +98,7 @@ def save_stats(root: str | os.PathLike, stats: dict[str, Tensor], metadata: dict
         if not torch.isfinite(value).all():
             raise ValueError(f"stats[{name!r}] contains NaN/inf")
     path = Path(root) / STATS_FILE
-    _atomic_write_bytes(path, st_save({k: v.contiguous() for k, v in stats.items()}, metadata=metadata))
+    atomic_write_bytes(path, st_save({k: v.contiguous() for k, v in stats.items()}, metadata=metadata))
     return path
 
 
@@ -136,7 +137,7 @@ def stats_problem(store: EpisodeStore) -> str | None:
         with safe_open(str(path), framework="pt") as fh:
             meta = fh.metadata() or {}
     except Exception as err:  # safetensors raises its own SafetensorError on a bad header
-        return f"{path} is unreadable ({' '.join(str(err).split())})"
+        return f"{path} is unreadable ({one_line(err)})"
     if "episodes" not in meta:
         older = path.stat().st_mtime < (store.root / MANIFEST_FILE).stat().st_mtime
         return f"{path} is older than the manifest" if older else None

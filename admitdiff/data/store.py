@@ -240,19 +240,25 @@ def _fsync_path(path: Path) -> None:
         os.close(fd)
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old or the new file, never a partial one."""
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see the old or the new file, never a partial one (temp file,
+    fsync, rename, fsync of the folder). The package's one atomic file write: stores, exports, results."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     _fsync_path(path.parent)
 
 
 def _atomic_write_json(path: Path, obj: Any) -> None:
-    _atomic_write_bytes(path, json.dumps(obj, indent=1, allow_nan=False).encode())
+    atomic_write_bytes(path, json.dumps(obj, indent=1, allow_nan=False).encode())
 
 
 def _sha256(path: Path) -> str:
@@ -352,6 +358,11 @@ class EpisodeStore:
     def open_or_create(cls, root: str | os.PathLike, task: str, rate_hz: float = DEFAULT_RATE_HZ) -> "EpisodeStore":
         """What a collection worker calls: safe when several workers start at once."""
         return cls.create(root, task, rate_hz, exist_ok=True)
+
+    @staticmethod
+    def exists(root: str | os.PathLike) -> bool:
+        """True if ``root`` holds a store (its manifest)."""
+        return (Path(root) / MANIFEST_FILE).is_file()
 
     @classmethod
     def open(cls, root: str | os.PathLike, *, cleanup: bool = True) -> "EpisodeStore":

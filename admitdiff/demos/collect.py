@@ -152,10 +152,10 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
 def _ensure_stats(store, summary: dict) -> None:
     """(Re)compute the normalizer statistics, saved with the store, when they are missing, unreadable or not
     those of the store's current episodes (``data.stats.stats_problem``); records why in ``summary``."""
-    from admitdiff.data.stats import compute_stats, stats_problem
+    from admitdiff.data.stats import STATS_FILE, compute_stats, stats_problem
 
     problem = stats_problem(store)
     if problem is not None:
         compute_stats(store, save=True)
         summary["stats_recomputed"] = problem
-    summary["stats"] = str(store.root / "stats.safetensors")
+    summary["stats"] = str(store.root / STATS_FILE)

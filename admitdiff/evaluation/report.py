@@ -43,7 +43,8 @@ def _fmt_rate(s: dict) -> str:
     return f"{100 * s['success_rate']:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}] (n={s['trials']})"
 
 
-def _cells(runs: list[RunResults]) -> dict[tuple[str, str], RunResults]:
+def cells_of(runs: list[RunResults]) -> dict[tuple[str, str], RunResults]:
+    """The runs by (task, method); a later run of the same cell replaces an earlier one."""
     cells = {}
     for r in runs:
         if r.task and r.method:
@@ -246,7 +247,7 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs, problems = find_runs(run_dirs)
-    cells = _cells(runs)
+    cells = cells_of(runs)
     md = ["# admitdiff evaluation report", ""]
     md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), ""]
     md += ["## Success rate (paper Table II shape; Wilson 95 % interval in brackets)", "", success_table(cells), ""]

@@ -16,12 +16,11 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from admitdiff.data.store import atomic_write_bytes
 from admitdiff.evaluation.metrics import wilson_interval
 
 EPISODE_FIELDS = ("seed", "success", "duration_s", "contact_fraction", "force_mean_n", "force_std_n",
@@ -29,21 +28,6 @@ EPISODE_FIELDS = ("seed", "success", "duration_s", "contact_fraction", "force_me
 METHODS = ("dp", "cp", "admitdiff_wo_fc", "admitdiff")
 METHOD_LABELS = {"dp": "Diffusion policy", "cp": "Consistency policy", "admitdiff_wo_fc": "AdmitDiff w/o FC",
                  "admitdiff": "AdmitDiff (ours)"}
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def atomic_write_json(path: Path, obj) -> None:

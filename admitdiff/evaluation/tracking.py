@@ -39,9 +39,9 @@ def cell_scalars(run: RunResults) -> dict[str, float]:
 
 
 def _figures(runs: list[RunResults], out: Path) -> dict[str, Path]:
-    from admitdiff.evaluation.report import _cells, plot_door_force_over_time, plot_drawer_tracking, plot_force_boxes
+    from admitdiff.evaluation.report import cells_of, plot_door_force_over_time, plot_drawer_tracking, plot_force_boxes
 
-    cells = _cells(runs)
+    cells = cells_of(runs)
     out.mkdir(parents=True, exist_ok=True)
     figs = {"eval/force_boxes": plot_force_boxes(cells, out), "eval/drawer_force_tracking":
             plot_drawer_tracking(cells, out), "eval/door_force_over_time": plot_door_force_over_time(cells, out)}
@@ -81,7 +81,7 @@ def log_evaluation(results: Iterable[str | Path], *, backend: str = "wandb", sav
     save_dir.mkdir(parents=True, exist_ok=True)
     scalars = {k: v for r in runs for k, v in cell_scalars(r).items()}
     figures = _figures(runs, save_dir / "figures")
-    videos = {f"eval/{r.task}/{r.method}/video": r.videos()[0] for r in runs if r.videos()}
+    videos = {f"eval/{r.task}/{r.method}/video": v[0] for r in runs if (v := r.videos())}
     writer = {"wandb": _log_wandb, "tensorboard": _log_tensorboard, "csv": _log_csv}[backend]
     return writer(save_dir, name, project, scalars, figures, videos)
 

@@ -27,7 +27,7 @@ from lightning.pytorch.cli import LightningCLI
 from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info
 
-from admitdiff.errors import UserError
+from admitdiff.errors import UserError, one_line
 from admitdiff.training import resume
 from admitdiff.training.datamodule import WindowDataModule, check_data
 from admitdiff.training.modules import PolicyModule
@@ -141,8 +141,7 @@ def cli_main(args: list[str] | None = None, run: bool = True) -> AdmitDiffCLI:
             parser_kwargs={"parser_mode": "yaml", "exit_on_error": False},
         )
     except ArgumentError as e:
-        text = "; ".join(line.strip() for line in str(e).splitlines() if line.strip())
-        raise UserError(f"{text} (see admitdiff {args[0] if args else 'fit'} --help)") from e
+        raise UserError(f"{one_line(e)} (see admitdiff {args[0] if args else 'fit'} --help)") from e
     finally:
         sys.argv = saved
 

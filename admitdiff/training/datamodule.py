@@ -7,7 +7,6 @@ Batches are TensorDicts of batch size [B] with the obs keys (B, To, ...), ``keys
 from __future__ import annotations
 
 import random
-from pathlib import Path
 from typing import Sequence
 
 import lightning as L
@@ -72,7 +71,7 @@ def check_data(root: str, obs_keys: Sequence[str] = ()) -> EpisodeStore:
     """The store at ``root``, or a one-line :class:`UserError`: no store there, or a force-blind store for a
     policy that observes the wrench. The CLI calls it before it starts anything; :meth:`WindowDataModule.setup`
     too."""
-    if not (Path(root) / "manifest.json").is_file():
+    if not EpisodeStore.exists(root):
         raise UserError(f"data.data_root {root}: no demonstration store there (no manifest.json); collect one with "
                         f"`admitdiff collect --task <task> --out {root}` or import one with `admitdiff dataset import`")
     store = EpisodeStore.open(root)

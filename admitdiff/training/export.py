@@ -33,8 +33,8 @@ from safetensors.torch import save as st_save
 from torch import Tensor
 
 from admitdiff import keys
-from admitdiff.data.store import _atomic_write_bytes
-from admitdiff.errors import UserError
+from admitdiff.data.store import atomic_write_bytes
+from admitdiff.errors import UserError, one_line
 from admitdiff.models.config import PolicyConfig
 from admitdiff.models.normalizer import MinMaxNormalizer
 from admitdiff.models.policy import AdmitDiffPolicy
@@ -92,8 +92,8 @@ def export_policy(policy: AdmitDiffPolicy, stats: Mapping[str, Tensor], out_dir:
              CONFIG_FILE: _canonical_json(meta)}
     (out / MANIFEST_FILE).unlink(missing_ok=True)
     for name, data in files.items():
-        _atomic_write_bytes(out / name, data)
-    _atomic_write_bytes(out / MANIFEST_FILE, _manifest_bytes(files))
+        atomic_write_bytes(out / name, data)
+    atomic_write_bytes(out / MANIFEST_FILE, _manifest_bytes(files))
     return out
 
 
@@ -107,11 +107,7 @@ def _parse_json(path: Path, data: bytes) -> Any:
     try:
         return json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise UserError(f"{path}: not valid JSON ({_one_line(err)})") from None
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split())[:300]
+        raise UserError(f"{path}: not valid JSON ({one_line(err)[:300]})") from None
 
 
 def read_manifest(export_dir: str | os.PathLike) -> dict[str, dict[str, Any]]:
@@ -136,9 +132,10 @@ def read_manifest(export_dir: str | os.PathLike) -> dict[str, dict[str, Any]]:
     return files
 
 
-def read_verified(export_dir: str | os.PathLike, name: str) -> bytes:
-    """The bytes of one exported file, after checking size and SHA-256 against the manifest."""
-    entry = read_manifest(export_dir)[name]
+def read_verified(export_dir: str | os.PathLike, name: str, manifest: Mapping[str, Any] | None = None) -> bytes:
+    """The bytes of one exported file, after checking size and SHA-256 against the manifest (``manifest``: one
+    already read by :func:`read_manifest`)."""
+    entry = (manifest if manifest is not None else read_manifest(export_dir))[name]
     path = Path(export_dir) / name
     if not path.is_file():
         raise UserError(f"{path}: missing (listed in {Path(export_dir) / MANIFEST_FILE})")
@@ -150,19 +147,20 @@ def read_verified(export_dir: str | os.PathLike, name: str) -> bytes:
     return data
 
 
-def _load_safetensors(export_dir: str | os.PathLike, name: str) -> dict[str, Tensor]:
+def _load_safetensors(export_dir: str | os.PathLike, name: str,
+                      manifest: Mapping[str, Any] | None = None) -> dict[str, Tensor]:
     path = Path(export_dir) / name
-    data = read_verified(export_dir, name)
+    data = read_verified(export_dir, name, manifest)
     try:
         return st_load(data)
     except Exception as err:  # safetensors raises its own SafetensorError (a bad header, a short buffer)
-        raise UserError(f"{path}: unreadable safetensors file ({_one_line(err)})") from None
+        raise UserError(f"{path}: unreadable safetensors file ({one_line(err)[:300]})") from None
 
 
-def read_export_config(export_dir: str | os.PathLike) -> dict[str, Any]:
+def read_export_config(export_dir: str | os.PathLike, manifest: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """config.json, verified, with its summary fields checked against its ``policy_config``."""
     path = Path(export_dir) / CONFIG_FILE
-    meta = _parse_json(path, read_verified(export_dir, CONFIG_FILE))
+    meta = _parse_json(path, read_verified(export_dir, CONFIG_FILE, manifest))
     if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
         got = (meta.get("format"), meta.get("version")) if isinstance(meta, dict) else type(meta).__name__
         raise UserError(f"{path}: format/version {got!r}, expected {FORMAT!r} version {VERSION}")
@@ -175,7 +173,7 @@ def _policy_config(path: Path, meta: Mapping[str, Any]) -> PolicyConfig:
     try:
         cfg = PolicyConfig.from_dict(meta["policy_config"])
     except (KeyError, TypeError, ValueError) as err:
-        raise UserError(f"{path}: bad policy_config ({_one_line(err)})") from None
+        raise UserError(f"{path}: bad policy_config ({one_line(err)[:300]})") from None
     derived = {"method": cfg.method, "sampler": cfg.sampler, "predicts_force": cfg.predicts_force,
                "obs_spec": {k: list(v) for k, v in cfg.obs_spec().items()}, "action_dim": keys.ACTION_DIM}
     if cfg.task is not None:
@@ -186,9 +184,9 @@ def _policy_config(path: Path, meta: Mapping[str, Any]) -> PolicyConfig:
     return cfg
 
 
-def load_export_stats(export_dir: str | os.PathLike) -> dict[str, Tensor]:
+def load_export_stats(export_dir: str | os.PathLike, manifest: Mapping[str, Any] | None = None) -> dict[str, Tensor]:
     """stats.safetensors, verified."""
-    return _load_safetensors(export_dir, STATS_FILE)
+    return _load_safetensors(export_dir, STATS_FILE, manifest)
 
 
 def _check_state(export_dir: Path, policy: AdmitDiffPolicy, state: Mapping[str, Tensor]) -> None:
@@ -209,7 +207,7 @@ def _check_stats(export_dir: Path, policy: AdmitDiffPolicy, stats: Mapping[str, 
     try:
         ref = MinMaxNormalizer.from_stats(stats, policy.config.normalized_dims()).state_dict()
     except (KeyError, ValueError) as err:
-        raise UserError(f"{export_dir / STATS_FILE}: cannot build the normaliser ({_one_line(err)})") from None
+        raise UserError(f"{export_dir / STATS_FILE}: cannot build the normaliser ({one_line(err)[:300]})") from None
     mine = policy.normalizer.state_dict()
     bad = [k for k, v in ref.items() if not torch.allclose(v, mine[k].to(v.dtype), rtol=1e-5, atol=1e-7,
                                                                equal_nan=True)]
@@ -221,15 +219,16 @@ def _check_stats(export_dir: Path, policy: AdmitDiffPolicy, stats: Mapping[str, 
 def load_policy(export_dir: str | os.PathLike, device: torch.device | str = "cpu") -> AdmitDiffPolicy:
     """Rebuild an exported policy (eval mode) from safetensors + JSON only, every file verified."""
     export_dir = Path(export_dir)
-    meta = read_export_config(export_dir)
+    manifest = read_manifest(export_dir)          # read once, checks all three files
+    meta = read_export_config(export_dir, manifest)
     if meta["action_layout"] != action_layout():
         raise UserError(f"{export_dir / CONFIG_FILE}: exported action layout {meta['action_layout']} differs "
                         f"from this code's {action_layout()}")
-    policy = AdmitDiffPolicy(_policy_config(export_dir / CONFIG_FILE, meta))
-    state = _load_safetensors(export_dir, MODEL_FILE)
+    policy = AdmitDiffPolicy(PolicyConfig.from_dict(meta["policy_config"]))   # validated by read_export_config
+    state = _load_safetensors(export_dir, MODEL_FILE, manifest)
     _check_state(export_dir, policy, state)
     policy.load_state_dict(state, strict=True)
-    _check_stats(export_dir, policy, load_export_stats(export_dir))
+    _check_stats(export_dir, policy, load_export_stats(export_dir, manifest))
     return policy.to(device).eval()
 
 

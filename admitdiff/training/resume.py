@@ -65,10 +65,10 @@ def read_tracking(run_dir: str | os.PathLike) -> dict[str, Any]:
 
 def write_tracking(run_dir: str | os.PathLike, versions: dict[str, Any]) -> None:
     """Record the loggers' versions (atomic write) for the next resume of this run."""
-    from admitdiff.data.store import _atomic_write_bytes
+    from admitdiff.data.store import atomic_write_bytes
 
     Path(run_dir).mkdir(parents=True, exist_ok=True)
-    _atomic_write_bytes(Path(run_dir) / TRACKING_FILE,
+    atomic_write_bytes(Path(run_dir) / TRACKING_FILE,
                         json.dumps({"loggers": versions}, indent=1, sort_keys=True).encode())
 
 

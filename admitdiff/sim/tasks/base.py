@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 
 from admitdiff import keys
-from admitdiff.errors import UserError
+from admitdiff.errors import UserError, one_line
 from admitdiff.sim.robot import RobotConfig
 from admitdiff.sim.scene import SceneConfig
 from admitdiff.sim.simulator import RobotSim
@@ -73,7 +73,7 @@ class TaskConfig:
         try:
             raw = yaml.safe_load(path.read_text()) or {}
         except yaml.YAMLError as e:
-            raise UserError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from e
+            raise UserError(f"{path}: not valid YAML ({one_line(e)})") from e
         if not isinstance(raw, dict):
             raise UserError(f"{path}: expected a mapping of fields, got {type(raw).__name__}")
         unknown = set(raw) - {f.name for f in cls.__dataclass_fields__.values()}

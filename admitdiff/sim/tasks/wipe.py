@@ -154,8 +154,10 @@ class WipeTask(Task):
         # Judged on the quadrant forces low-passed at ERASE_FILTER_HZ (the F/T sensor's 20 Hz), not on the raw
         # 500 Hz touch readings: a rattling pad's contact impulses neither erase nor stop erasing on their own.
         f = sim.data.sensordata[self._t0:self._t0 + 4]
-        self.quadrant_force_filtered += self._alpha * (f - self.quadrant_force_filtered)
         fq = self.quadrant_force_filtered
+        if f.max() <= 0.0 and fq.max() < 1e-3:          # no contact and nothing left to decay: most steps
+            return
+        fq += self._alpha * (f - fq)
         if fq.max() < self._thr:
             return
         self._erase(sim, fq >= self._thr)
