@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import uuid
 from pathlib import Path
 from typing import Iterable
 
@@ -90,7 +91,9 @@ def _log_wandb(save_dir, name, project, scalars, figures, videos) -> Path:
     import wandb
 
     os.environ.setdefault("WANDB_MODE", "offline")
-    run = wandb.init(project=project, name=name, dir=str(save_dir), job_type="eval", reinit="finish_previous")
+    # a run of its own, whatever an earlier run in this process (a training's logger) left in wandb's settings
+    run = wandb.init(project=project, name=name, dir=str(save_dir), job_type="eval", reinit="finish_previous",
+                     id=uuid.uuid4().hex[:8], resume="never")
     media = {k: wandb.Image(str(p)) for k, p in figures.items()}
     media.update({k: wandb.Video(str(p), format="mp4") for k, p in videos.items()})
     run.log({**scalars, **media}, step=0)
