@@ -62,6 +62,8 @@ TRACE_FORCE_DESIRED = "trace_force_d"  # (n_sub, 3) interpolated F_d, world, N
 TRACE_POS_CMD = "trace_pos_cmd"        # (n_sub, 3) commanded position (after admittance), m
 TRACE_POS_DESIRED = "trace_pos_d"      # (n_sub, 3) interpolated p_d, m
 TRACE_POS = "trace_pos"                # (n_sub, 3) actual EE position, m
+TRACE_LIMITS = "trace_limits"          # (4,) int64: substeps each safety limit acted, in LIMIT_NAMES order
+LIMIT_NAMES = ("deviation_clamped", "speed_clamped", "force_limited", "workspace_clamped")
 
 # ---- episode / store metadata -------------------------------------------------------------------
 EPISODE = "episode"                # int64 episode id per step

@@ -1,35 +1,29 @@
-"""TorchRL environments: ``make_env(task, **options)`` builds one task env, optionally with ``ChunkExecution``."""
+"""TorchRL environments: ``make_env(task, mode=..., action_horizon=...)`` is the one execution path,
+``TransformedEnv(AdmitDiffEnv(task), ChunkExecution(mode, action_horizon))``."""
 
 from __future__ import annotations
 
 from admitdiff import keys
 
 
-def make_env(task: str, *, mode: str = "admittance", chunk: bool = False, action_horizon: int = 8,
-             low_dim: bool = False, image_size: int | None = None, cameras: tuple[str, ...] | None = None,
-             seed: int | None = None, **kwargs):
-    """The env of ``task`` (one of keys.TASKS).
-
-    chunk=False: a 10 Hz env taking one action point (28,) per step (for step-wise policies with an
-    action queue, e.g. the policy facade). chunk=True: wrapped in ``ChunkExecution`` so a step takes a
-    chunk (Ta, 28) and executes ``action_horizon`` points.
-    """
+def make_env(task: str, *, mode: str, action_horizon: int, low_dim: bool = False, image_size: int | None = None,
+             cameras: tuple[str, ...] | None = None, seed: int | None = None, **kwargs):
+    """The env of ``task`` (one of keys.TASKS): a step takes a chunk (action_horizon, 28) and executes its
+    points in ``mode`` ("admittance" or "position"). Other keyword args go to ``AdmitDiffEnv``."""
     if task not in keys.TASKS:
         raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
+    from torchrl.envs import TransformedEnv
+
     from admitdiff.envs.base import AdmitDiffEnv
+    from admitdiff.envs.transforms import ChunkExecution
 
-    env = AdmitDiffEnv(task, mode=mode, low_dim=low_dim, image_size=image_size, cameras=cameras, seed=seed, **kwargs)
-    if chunk:
-        from torchrl.envs import TransformedEnv
-
-        from admitdiff.envs.transforms import ChunkExecution
-
-        env = TransformedEnv(env, ChunkExecution(mode=mode, action_horizon=action_horizon))
-    return env
+    transform = ChunkExecution(mode=mode, action_horizon=action_horizon)  # validates before the sim is built
+    env = AdmitDiffEnv(task, low_dim=low_dim, image_size=image_size, cameras=cameras, seed=seed, **kwargs)
+    return TransformedEnv(env, transform)
 
 
-def make_robosuite_env(task: str, mode: str = "admittance", chunk: bool = False, action_horizon: int = 8, **kwargs):
+def make_robosuite_env(task: str, *, mode: str, action_horizon: int, **kwargs):
     """robosuite 1.5's own ``Door`` or ``Wipe`` (UR5e) through admitdiff's execution layer (outside benchmark)."""
     from admitdiff.envs.robosuite_env import make_robosuite_env as _make
 
-    return _make(task, mode=mode, chunk=chunk, action_horizon=action_horizon, **kwargs)
+    return _make(task, mode=mode, action_horizon=action_horizon, **kwargs)

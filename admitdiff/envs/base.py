@@ -1,21 +1,20 @@
 """TorchRL environments over the MuJoCo tasks.
 
-``AdmitDiffEnv`` is a 10 Hz env: one ``step`` consumes ONE action point (28,) = [pos 3 | rot6d 6 |
+``AdmitDiffEnv`` is the 10 Hz base env: one ``step`` consumes ONE action point (28,) = [pos 3 | rot6d 6 |
 fingers 16 | F_d 3] (world frame, SI, FORCE SIGN of keys.py) and runs the 50 physics steps of one policy
-step through ``sim.executor.Executor`` (interpolation from the previous point, admittance against the live
-F/T at 500 Hz, or plain position tracking in ``position`` mode). The per-physics-step traces of that step
-(measured and desired force, desired, commanded and actual position; each (50, 3)) are part of the
-observation, for metrics.
-
-``ChunkExecution`` (``envs.transforms``) is the transform a chunk policy uses: it takes a (Ta, 28) chunk
-and executes its points one policy step each.
+step through ``sim.executor.Executor``. It is always stepped through ``envs.transforms.ChunkExecution``
+(``envs.make_env`` builds the pair), which owns the execution mode and the action horizon. The
+per-physics-step traces of a step (measured and desired force, desired, commanded and actual position;
+each (50, 3)) and the safety-limit counts are part of the observation, for metrics.
 
 World seeds: every reset draws the episode's world seed from the env's RNG (seeded by ``set_seed``) in
 [EPISODE_SEED_MIN, 2^31), and reports it as ``episode_seed``; demonstration collection uses seeds below
-EPISODE_SEED_MIN, so no env episode (evaluation) replays a training world.
+EPISODE_SEED_MIN, so no evaluation episode replays a training world. A caller that must replay a given
+world (a demonstrator) passes ``episode_seed`` in the reset tensordict.
 
-Reward: 1.0 on the step the success predicate first holds, else 0. ``terminated`` on success or on a task
-failure (jam, broken tip); ``truncated`` at the task's time limit.
+Reward: 1.0 on the step the success predicate first holds, else 0. ``terminated`` on success (unless
+``end_on_success=False``, as demonstrations run to their end) or on a task failure (jam, broken tip);
+``truncated`` at the task's time limit.
 """
 
 from __future__ import annotations
@@ -32,25 +31,44 @@ from admitdiff.sim.executor import MODES, Executor
 
 EPISODE_SEED = "episode_seed"
 EPISODE_SEED_MIN = 1_000_000  # world seeds of env episodes; demonstration collection stays below
-TRACE_KEYS = (keys.TRACE_FORCE, keys.TRACE_FORCE_DESIRED, keys.TRACE_POS_DESIRED, keys.TRACE_POS_CMD, keys.TRACE_POS)
+# the 500 Hz trace keys of the observation and the StepTrace field each one holds
+TRACE_FIELDS = {keys.TRACE_FORCE: "force", keys.TRACE_FORCE_DESIRED: "force_desired",
+                keys.TRACE_POS_DESIRED: "pos_desired", keys.TRACE_POS_CMD: "pos_cmd", keys.TRACE_POS: "pos"}
+TRACE_KEYS = tuple(TRACE_FIELDS)
 
 
 class ExecutionEnv(EnvBase):
     """The 10 Hz env around any sim the ``Executor`` drives (our MuJoCo tasks, robosuite's): one action point
-    per step, the common observation keys and the 500 Hz traces, reward/termination, ChunkExecution support.
+    per step, the common observation keys, the 500 Hz traces and limit counts, reward and termination.
 
     A subclass sets ``self.sim`` (``robot``, ``object_state()``, ``success()``, ``failure()``, ``close()``),
     ``self.executor``, ``self.max_steps``, then calls ``_make_specs``; it may add observation keys through
-    ``_extra_specs`` / ``_extra_obs`` and randomizes the world in ``_reset_world``.
+    ``_extra_specs`` / ``_extra_obs`` and randomizes the world in ``_reset_world(seed)``.
+    ``ChunkExecution`` sets the execution mode through :meth:`set_execution_mode` (the one place it is set).
     """
 
     batch_locked = True
 
-    def __init__(self, device: str = "cpu"):
+    def __init__(self, device: str = "cpu", end_on_success: bool = True):
         super().__init__(device=device, batch_size=torch.Size([]))
         self._t = 0
         self._succeeded = False
-        self.chunk_traces: list | None = None  # set by ChunkExecution to collect a chunk's traces
+        self.end_on_success = bool(end_on_success)
+
+    # the execution settings the transform drives
+    def set_execution_mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown execution mode {mode!r}; choices are {list(MODES)}")
+        self.executor.mode = mode
+
+    @property
+    def execution_mode(self) -> str:
+        return self.executor.mode
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per policy step (50)."""
+        return self.executor.substeps
 
     # hooks
     def _extra_specs(self) -> dict:
@@ -59,7 +77,7 @@ class ExecutionEnv(EnvBase):
     def _extra_obs(self) -> dict[str, torch.Tensor]:
         return {}
 
-    def _reset_world(self) -> None:
+    def _reset_world(self, seed: int | None) -> None:
         raise NotImplementedError
 
     def _finger_spec(self):
@@ -74,8 +92,10 @@ class ExecutionEnv(EnvBase):
             keys.EE_ROT6D: Bounded(low=-1.0, high=1.0, shape=(6,), dtype=f64),
             keys.FINGERS: self._finger_spec(),
             keys.WRENCH: Unbounded(shape=(6,), dtype=f64),
+            keys.WRENCH_EE: Unbounded(shape=(6,), dtype=f64),
             keys.OBJECT_STATE: Unbounded(shape=(int(np.asarray(self.sim.object_state()).shape[0]),), dtype=f64),
             keys.SUCCESS: Bounded(low=0, high=1, shape=(1,), dtype=torch.bool),
+            keys.TRACE_LIMITS: Unbounded(shape=(len(keys.LIMIT_NAMES),), dtype=torch.int64),
             **self._extra_specs(),
         }
         for k in TRACE_KEYS:
@@ -90,32 +110,37 @@ class ExecutionEnv(EnvBase):
         flag = lambda: Bounded(low=0, high=1, shape=(1,), dtype=torch.bool)  # noqa: E731
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=())
 
-    def _observation(self, traces=None) -> dict[str, torch.Tensor]:
+    def _observation(self, trace=None) -> dict[str, torch.Tensor]:
         r = self.sim.robot
         obs = {
-            keys.EE_POS: torch.as_tensor(np.array(r.ee_pos())),
-            keys.EE_ROT6D: geo.matrix_to_rotation6d(torch.as_tensor(np.array(r.ee_mat()))),
-            keys.FINGERS: torch.as_tensor(r.fingers()),
-            keys.WRENCH: torch.as_tensor(r.wrench()),
-            keys.OBJECT_STATE: torch.as_tensor(np.asarray(self.sim.object_state(), dtype=np.float64)),
+            keys.EE_POS: torch.from_numpy(np.array(r.ee_pos(), dtype=np.float64)),
+            keys.EE_ROT6D: torch.from_numpy(_rotation6d(np.asarray(r.ee_mat()))),
+            keys.FINGERS: torch.from_numpy(np.array(r.fingers(), dtype=np.float64)),
+            keys.WRENCH: torch.from_numpy(np.array(r.wrench("world"), dtype=np.float64)),
+            keys.WRENCH_EE: torch.from_numpy(np.array(r.wrench("ee"), dtype=np.float64)),
+            keys.OBJECT_STATE: torch.from_numpy(np.array(self.sim.object_state(), dtype=np.float64)),
             keys.SUCCESS: torch.tensor([self._succeeded]),
             **self._extra_obs(),
         }
-        if traces is None:
+        if trace is None:
             zeros = torch.zeros(self.executor.substeps, 3, dtype=torch.float64)
             obs.update({k: zeros.clone() for k in TRACE_KEYS})
+            obs[keys.TRACE_LIMITS] = torch.zeros(len(keys.LIMIT_NAMES), dtype=torch.int64)
         else:
-            obs[keys.TRACE_FORCE] = torch.as_tensor(traces.force)
-            obs[keys.TRACE_FORCE_DESIRED] = torch.as_tensor(traces.force_desired)
-            obs[keys.TRACE_POS_DESIRED] = torch.as_tensor(traces.pos_desired)
-            obs[keys.TRACE_POS_CMD] = torch.as_tensor(traces.pos_cmd)
-            obs[keys.TRACE_POS] = torch.as_tensor(traces.pos)
+            for key, field in TRACE_FIELDS.items():
+                obs[key] = torch.from_numpy(np.array(getattr(trace, field), dtype=np.float64))
+            obs[keys.TRACE_LIMITS] = torch.tensor([trace.limits[k] for k in keys.LIMIT_NAMES], dtype=torch.int64)
         return obs
 
     # EnvBase API
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        self._reset_world()
+        seed = None
+        if tensordict is not None and EPISODE_SEED in tensordict.keys():
+            seed = int(tensordict.get(EPISODE_SEED).reshape(-1)[0])
+        self._reset_world(seed)
         self.executor.reset()
+        # the first knot asks for no force, not for the sensor's noise at rest
+        self.executor.last_point[keys.ACTION_FORCE] = 0.0
         self._t = 0
         self._succeeded = False
         td = TensorDict(self._observation(), batch_size=())
@@ -127,18 +152,15 @@ class ExecutionEnv(EnvBase):
         action = tensordict.get("action")
         if action.shape != (keys.ACTION_DIM,):
             raise ValueError(f"{self.task_name}: action must have shape ({keys.ACTION_DIM},), got {tuple(action.shape)}")
-        traces = self.executor.execute(action.detach().to(torch.float64).cpu().numpy())
+        trace = self.executor.execute(action.detach().to(torch.float64).cpu().numpy())
         self._t += 1
         newly = False
         if not self._succeeded and self.sim.success():
             self._succeeded = newly = True
         failed = self.sim.failure() is not None
-        terminated = self._succeeded or failed
+        terminated = (self._succeeded and self.end_on_success) or failed
         truncated = (self._t >= self.max_steps) and not terminated
-        obs = self._observation(traces)
-        if self.chunk_traces is not None:
-            self.chunk_traces.append({k: obs[k] for k in TRACE_KEYS})
-        td = TensorDict(obs, batch_size=())
+        td = TensorDict(self._observation(trace), batch_size=())
         td.set("reward", torch.tensor([1.0 if newly else 0.0]))
         td.set("done", torch.tensor([terminated or truncated]))
         td.set("terminated", torch.tensor([terminated]))
@@ -150,27 +172,52 @@ class ExecutionEnv(EnvBase):
         super().close(raise_if_closed=raise_if_closed)
 
 
-class AdmitDiffEnv(ExecutionEnv):
-    """One task of admitdiff as a TorchRL env (batch size [], CPU)."""
+def _rotation6d(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix -> (6,) rotation6d: the first two columns of R (keys.py convention)."""
+    return geo.matrix_to_rotation6d(torch.from_numpy(np.array(R, dtype=np.float64).reshape(3, 3))).numpy()
 
-    def __init__(self, task: str, mode: str = "admittance", *, image_size: int | None = None,
-                 cameras: tuple[str, ...] | None = None, low_dim: bool = False, seed: int | None = None,
-                 device: str = "cpu", admittance_overrides: dict | None = None):
-        super().__init__(device=device)
+
+class AdmitDiffEnv(ExecutionEnv):
+    """One task of admitdiff as a TorchRL env (batch size [], CPU). Step it through ``ChunkExecution``.
+
+    Keyword Args:
+        image_size (int, optional): camera image side (px); default the task YAML's.
+        cameras (tuple of str, optional): cameras to render each step (default the task's); ``low_dim``
+            renders none.
+        seed (int, optional): seeds the RNG the episodes' world seeds are drawn from.
+        sim (TaskSim, optional): reuse a built sim of this task (a collection worker's); it is closed
+            with the env.
+        end_on_success (bool): terminate on the step the task succeeds (default True; demonstrations run
+            until the demonstrator is done).
+        max_seconds (float, optional): time limit (s) of an episode; default the task's ``episode_seconds``.
+        admittance_overrides (dict, optional): fields of the task's admittance config to replace.
+    """
+
+    def __init__(self, task: str, *, image_size: int | None = None, cameras: tuple[str, ...] | None = None,
+                 low_dim: bool = False, seed: int | None = None, device: str = "cpu", sim=None,
+                 end_on_success: bool = True, max_seconds: float | None = None,
+                 admittance_overrides: dict | None = None):
+        super().__init__(device=device, end_on_success=end_on_success)
         from admitdiff.control.admittance import AdmittanceConfig
         from admitdiff.sim.tasks.base import TaskConfig, TaskSim
 
-        if mode not in MODES:
-            raise ValueError(f"unknown execution mode {mode!r}; choices are {list(MODES)}")
-        cfg = TaskConfig.load(task)
-        cams = () if low_dim else tuple(cameras if cameras is not None else cfg.cameras)
-        self.task_name, self.mode, self.low_dim, self.cameras = task, mode, low_dim, cams
-        self.sim = TaskSim(task, cfg, render=bool(cams), image_size=image_size, cameras=cams)
+        if sim is not None:
+            if sim.task.name != task:
+                raise ValueError(f"AdmitDiffEnv({task!r}): the given sim runs task {sim.task.name!r}")
+            cfg = sim.task.cfg
+            cams = tuple(sim.scene_cfg.cameras) if sim.cameras is not None else ()
+        else:
+            cfg = TaskConfig.load(task)
+            cams = () if low_dim else tuple(cameras if cameras is not None else cfg.cameras)
+            sim = TaskSim(task, cfg, render=bool(cams), image_size=image_size, cameras=cams)
+        self.task_name, self.low_dim, self.cameras, self.sim = task, not cams, cams, sim
         adm = dict(cfg.admittance, **(admittance_overrides or {}))
-        self.executor = Executor(self.sim, AdmittanceConfig.from_dict(adm), mode)
-        self.max_steps = int(round(cfg.episode_seconds / keys.POLICY_DT))
+        self.executor = Executor(self.sim, AdmittanceConfig.from_dict(adm))
+        seconds = cfg.episode_seconds if max_seconds is None else float(max_seconds)
+        self.max_steps = max(1, int(round(seconds / keys.POLICY_DT)))
         self._rng = np.random.default_rng(seed)
         self.episode_seed = -1
+        self.params: dict[str, float] = {}
         self._make_specs()
 
     def _extra_specs(self) -> dict:
@@ -186,8 +233,10 @@ class AdmitDiffEnv(ExecutionEnv):
             out[keys.CAMERA_KEYS[cam]] = torch.from_numpy(img)
         return out
 
-    def _reset_world(self) -> None:
-        self.episode_seed = int(self._rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
+    def _reset_world(self, seed: int | None) -> None:
+        if seed is None:
+            seed = int(self._rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
+        self.episode_seed = int(seed)
         self.params = self.sim.reset(seed=self.episode_seed)
 
     def _set_seed(self, seed: int | None) -> None:

@@ -1,106 +1,167 @@
-"""The chunk-execution transform: a (Ta, 28) chunk in, Ta policy steps of 500 Hz admittance execution out.
+"""The chunk-execution transform: a (Ta, 28) chunk in, Ta policy steps of 500 Hz execution out.
 
-``ChunkExecution`` subclasses TorchRL's ``MultiAction``: the policy writes a chunk of Ta action points
-(10 Hz, 0.1 s apart) and the transform unbinds it and steps the parent ``AdmitDiffEnv`` once per point.
-Each parent step interpolates from the previous point to this one (interp1d for position, fingers and
-force; Slerp for rotation) and runs the admittance law against the live F/T reading at every physics
-step (``sim.executor``). The transform also owns the execution *mode* and the action horizon:
-
-    mode="admittance"  the paper's method: the arm tracks the compliant point of eq. 7
-    mode="position"    the paper's "w/o FC" ablation: the arm tracks the interpolated pose, F_d ignored
-
-``action_horizon`` points of a longer prediction (16) are executed (8 by default): extra points are
-dropped here, so a policy may hand over its whole predicted chunk. The observation is that of the last
-executed step, except the 500 Hz trace keys, which hold every physics step of the chunk
-(Ta * 50, 3), so metrics see all of them; ``trace_valid`` (Ta * 50,) marks the executed steps when an
-episode ends inside the chunk. The reward is the sum over the executed steps.
+Every chunk in admitdiff is executed here: the evaluation's policies, the scripted demonstrators and
+teleoperation (Ta = 1, one reactive decision per step) and the robosuite wrappers all step a
+``TransformedEnv(base_env, ChunkExecution(...))``.
 """
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Bounded, Unbounded
+from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.transforms import MultiAction
 
 from admitdiff import keys
-from admitdiff.envs.base import TRACE_KEYS
+from admitdiff.envs.base import TRACE_KEYS, ExecutionEnv
 from admitdiff.sim.executor import MODES
 
-TRACE_VALID = "trace_valid"
+TRACE_VALID = "trace_valid"   # (Ta * n_sub,) bool: the physics steps of the chunk that were executed
+CHUNK_VALID = "chunk_valid"   # (Ta,) bool: the policy steps of the chunk that were executed
 
 
 class ChunkExecution(MultiAction):
-    def __init__(self, mode: str = "admittance", action_horizon: int = 8):
+    """Execute a chunk of Ta action points, one 10 Hz policy step each, on an :class:`ExecutionEnv`.
+
+    The policy writes ``action`` of shape (Ta, 28) = Ta points [pos 3 | rot6d 6 | fingers 16 | F_d 3]
+    (world frame, SI units, FORCE SIGN of ``admitdiff.keys``), 0.1 s apart. TorchRL's ``MultiAction``
+    unbinds it and steps the parent env once per point; each parent step interpolates from the previous
+    point to this one (interp1d for position, fingers and F_d, Slerp for rotation) and runs 50 physics
+    steps of the executor (``sim.executor``) in the transform's ``mode``.
+
+    Keyword Args:
+        mode (str): ``"admittance"`` (the paper's method: the arm tracks the compliant point of eq. 7
+            against the live F/T reading) or ``"position"`` (the "w/o FC" ablation and the DP / CP
+            baselines: the arm tracks the interpolated pose, F_d is ignored). The transform is the one
+            place the mode is set; it is handed to the env's executor when the transform is attached.
+        action_horizon (int): Ta, the number of points in every chunk. A chunk of another length is
+            refused (the policy export's ``action_horizon`` is the one place Ta is set).
+
+    The output (``("next", ...)``) stacks every executed step's observation along a new dim of size Ta
+    (MultiAction's ``stack_observations``), so the policy reads its observation window (the last To
+    entries) from the env's own output, and metrics read every step:
+
+    - each observation key ``k`` of the parent: shape (Ta, *spec(k).shape). After ``reset`` all Ta
+      entries hold the reset observation (the window is padded with the first observation, as the
+      policy facade's queue is). When the episode ends inside the chunk, the entries after the last
+      executed step repeat it;
+    - the 500 Hz trace keys (measured / desired force, desired / commanded / actual position): the
+      chunk's physics steps concatenated, (Ta * n_sub, 3), zero after the last executed step;
+    - ``chunk_valid`` (Ta,) and ``trace_valid`` (Ta * n_sub,): which entries were executed.
+
+    The reward is the sum over the executed steps; done / terminated / truncated are those of the last
+    executed step.
+
+    .. note:: The parent must be one unbatched :class:`~admitdiff.envs.base.ExecutionEnv`. To run several
+        envs, put ``TransformedEnv(env, ChunkExecution(...))`` in each worker of a ``ParallelEnv``: one
+        inter-process round trip per chunk, and a policy that is batched across the workers.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from admitdiff.envs.base import AdmitDiffEnv
+        >>> env = TransformedEnv(AdmitDiffEnv("drawer", low_dim=True, seed=0),
+        ...                      ChunkExecution(mode="admittance", action_horizon=8))
+        >>> td = env.reset()
+        >>> td["action"] = env.action_spec.zero()            # (8, 28); a policy writes its chunk here
+        >>> td["action"][:] = torch.as_tensor(env.base_env.executor.current_point())  # hold still
+        >>> out = env.step(td)["next"]
+        >>> out["trace_force"].shape, out["ee_pos"].shape
+        (torch.Size([400, 3]), torch.Size([8, 3]))
+    """
+
+    def __init__(self, *, mode: str, action_horizon: int):
         if mode not in MODES:
             raise ValueError(f"unknown execution mode {mode!r}; choices are {list(MODES)}")
-        if action_horizon < 1:
-            raise ValueError(f"action_horizon must be >= 1, got {action_horizon}")
-        super().__init__(dim=1, stack_rewards=False, stack_observations=False, reward_aggregation="sum")
+        if isinstance(action_horizon, bool) or int(action_horizon) != action_horizon or action_horizon < 1:
+            raise ValueError(f"action_horizon must be an int >= 1, got {action_horizon!r}")
+        super().__init__(dim=1, stack_rewards=False, stack_observations=True, reward_aggregation="sum")
         self.mode = mode
         self.action_horizon = int(action_horizon)
 
+    # ---- attachment ----------------------------------------------------------------------------------
     def set_container(self, container) -> None:
         super().set_container(container)
-        base = container.base_env if hasattr(container, "base_env") else container
-        executor = getattr(base, "executor", None)
-        if executor is None:
-            raise TypeError(f"ChunkExecution needs an AdmitDiff-style env with an executor, got {type(base).__name__}")
-        executor.mode = self.mode  # the transform decides how chunks are executed
+        base = self._base()
+        if not isinstance(base, ExecutionEnv):
+            raise TypeError(f"ChunkExecution needs an admitdiff ExecutionEnv, got {type(base).__name__}")
+        if base.batch_size != torch.Size([]):
+            raise TypeError("ChunkExecution needs an unbatched env (batch_size []); run several envs as a "
+                            "ParallelEnv of TransformedEnv(env, ChunkExecution(...)) workers")
+        base.set_execution_mode(self.mode)
 
-    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        chunk = tensordict.get("action")
-        if chunk.dim() < 2 or chunk.shape[-1] != keys.ACTION_DIM:
-            raise ValueError(f"ChunkExecution expects an action chunk (..., T, {keys.ACTION_DIM}), got {tuple(chunk.shape)}")
-        if chunk.shape[-2] < self.action_horizon:
-            raise ValueError(f"chunk has {chunk.shape[-2]} points, fewer than action_horizon={self.action_horizon}")
-        if not bool(torch.isfinite(chunk).all()):
-            raise ValueError("action chunk contains NaN/inf; refused before any physics step")
-        tensordict.set("action", chunk[..., : self.action_horizon, :])
-        self._base().chunk_traces = []  # the base env appends each step's traces here
-        return super()._inv_call(tensordict)
-
-    def _base(self):
+    def _base(self) -> ExecutionEnv:
         c = self.parent if self.parent is not None else self.container
         return c.base_env if hasattr(c, "base_env") else c
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        next_tensordict = super()._step(tensordict, next_tensordict)
-        base = self._base()
-        steps = base.chunk_traces or []
-        base.chunk_traces = None
-        n = base.executor.substeps * self.action_horizon
-        for key in TRACE_KEYS:
-            full = torch.zeros(n, 3, dtype=torch.float64)
-            if steps:
-                cat = torch.cat([s[key] for s in steps])
-                full[: len(cat)] = cat
-            next_tensordict.set(key, full)
-        valid = torch.zeros(n, dtype=torch.bool)
-        valid[: base.executor.substeps * len(steps)] = True
-        next_tensordict.set(TRACE_VALID, valid)
-        return next_tensordict
+    @property
+    def _n_sub(self) -> int:
+        return self._base().substeps
 
-    def _reset(self, tensordict, tensordict_reset):
-        n = self._base().executor.substeps * self.action_horizon
-        for key in TRACE_KEYS:
-            tensordict_reset.set(key, torch.zeros(n, 3, dtype=torch.float64))
-        tensordict_reset.set(TRACE_VALID, torch.zeros(n, dtype=torch.bool))
+    # ---- stepping ------------------------------------------------------------------------------------
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        chunk = tensordict.get("action")
+        ta = self.action_horizon
+        if tuple(chunk.shape) != (ta, keys.ACTION_DIM):
+            raise ValueError(f"ChunkExecution(action_horizon={ta}) expects an action chunk of shape "
+                             f"({ta}, {keys.ACTION_DIM}), got {tuple(chunk.shape)}")
+        if not bool(torch.isfinite(chunk).all()):
+            raise ValueError("action chunk contains NaN/inf; refused before any physics step")
+        return super()._inv_call(tensordict)
+
+    def _step(self, tensordict: TensorDictBase | None, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict = super()._step(tensordict, next_tensordict)
+        # MultiAction's early exit (done inside the chunk) calls _step(None, ·) itself: its stacks hold the
+        # k executed steps and then the last one again
+        executed = len(self.obs) if tensordict is None else self.action_horizon
+        return self._fixed_shapes(next_tensordict, executed)
+
+    def _fixed_shapes(self, td: TensorDictBase, k: int) -> TensorDictBase:
+        """Stacked observations of k <= Ta executed steps -> the declared (Ta, ...) shapes."""
+        ta, n_sub = self.action_horizon, self._n_sub
+        if td.get(TRACE_KEYS[0]).dim() == 2:
+            return td  # already shaped (TransformedEnv may pass the early-exit result through _step again)
+        for key in self._base().observation_keys:
+            x = td.get(key)[:k]
+            if key in TRACE_KEYS:                       # (k, n_sub, 3) -> (Ta * n_sub, 3), zero-padded
+                full = x.new_zeros(ta * n_sub, 3)
+                full[: k * n_sub] = x.reshape(-1, 3)
+            else:                                       # (k, ...) -> (Ta, ...), the last step repeated
+                full = torch.cat([x, x[-1:].expand(ta - k, *x.shape[1:])]) if k < ta else x
+            td.set(key, full)
+        valid = torch.arange(ta) < k
+        td.set(CHUNK_VALID, valid)
+        td.set(TRACE_VALID, valid.repeat_interleave(n_sub))
+        return td
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        ta, n_sub = self.action_horizon, self._n_sub
+        for key in self._base().observation_keys:
+            x = tensordict_reset.get(key)
+            if key in TRACE_KEYS:
+                tensordict_reset.set(key, x.new_zeros(ta * n_sub, 3))
+            else:
+                tensordict_reset.set(key, x.unsqueeze(0).expand(ta, *x.shape).clone())
+        tensordict_reset.set(CHUNK_VALID, torch.zeros(ta, dtype=torch.bool))
+        tensordict_reset.set(TRACE_VALID, torch.zeros(ta * n_sub, dtype=torch.bool))
         return tensordict_reset
 
-    def transform_output_spec(self, output_spec):
-        output_spec = super().transform_output_spec(output_spec)
-        observation_spec = output_spec["full_observation_spec"]
-        n = self._base().executor.substeps * self.action_horizon
-        for key in TRACE_KEYS:
-            observation_spec[key] = Unbounded(shape=(n, 3), dtype=torch.float64)
-        observation_spec[TRACE_VALID] = Bounded(low=0, high=1, shape=(n,), dtype=torch.bool)
-        output_spec["full_observation_spec"] = observation_spec
+    # ---- specs ---------------------------------------------------------------------------------------
+    def transform_output_spec(self, output_spec: Composite) -> Composite:
+        ta, n_sub = self.action_horizon, self._n_sub
+        obs = output_spec["full_observation_spec"]
+        for key in list(obs.keys(True, True)):
+            spec = obs[key]
+            if key in TRACE_KEYS:
+                obs[key] = Unbounded(shape=(ta * n_sub, 3), dtype=spec.dtype)
+            else:
+                obs[key] = spec.unsqueeze(0).expand(ta, *spec.shape).clone()
+        obs[CHUNK_VALID] = Bounded(low=0, high=1, shape=(ta,), dtype=torch.bool)
+        obs[TRACE_VALID] = Bounded(low=0, high=1, shape=(ta * n_sub,), dtype=torch.bool)
+        output_spec["full_observation_spec"] = obs
         return output_spec
 
-    def transform_input_spec(self, input_spec):
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
         # MultiAction declares a dynamic chunk length; ours is fixed: (action_horizon, 28)
         action = input_spec["full_action_spec"]["action"].clone()
-        input_spec["full_action_spec"]["action"] = action.unsqueeze(input_spec.ndim).expand(
-            *input_spec.shape, self.action_horizon, *action.shape[input_spec.ndim:])
+        input_spec["full_action_spec"]["action"] = action.unsqueeze(0).expand(self.action_horizon, *action.shape)
         return input_spec

@@ -1,9 +1,12 @@
 """``admitdiff eval``: run an exported policy through the task env with a TorchRL collector, write results.
 
-- The env is ``envs.make_env(task, mode)`` (10 Hz steps, 500 Hz admittance or position execution inside),
-  with ``InitTracker`` so the policy knows when an env was reset; ``workers > 1`` runs a ``ParallelEnv``.
-- The policy is the SAME facade as in training (``models.policy.AdmitDiffPolicy.select_action``): an
-  observation queue of To = 2 and an action queue of Ta = 8, one facade state per env.
+- The env is the one execution path, ``envs.make_env(task, mode=..., action_horizon=Ta)``:
+  ``TransformedEnv(AdmitDiffEnv, ChunkExecution)``, one step per chunk of Ta points (10 Hz points,
+  500 Hz admittance or position execution inside); ``workers > 1`` runs a ``ParallelEnv`` of them.
+  Ta comes from the policy export; the mode from the method (``admittance``, or ``position`` for the
+  baselines and the "w/o FC" ablation).
+- The policy is ``evaluation.policy_module.ChunkPolicy``: the last To observations of the env's stacked
+  output in, a whole chunk out, for every env of the batch in one forward pass.
 - Episodes are counted per env: each env runs ``ceil(trials / workers)`` episodes and the first ones of
   each are kept, so short episodes (quick successes, early failures) cannot crowd out long ones.
 - World seeds are drawn by each env from ``seed`` (>= ``EPISODE_SEED_MIN``), disjoint from the
@@ -14,7 +17,6 @@
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 import subprocess
@@ -24,59 +26,14 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
 from admitdiff import keys
 from admitdiff.errors import UserError
 from admitdiff.envs.base import EPISODE_SEED, EPISODE_SEED_MIN, TRACE_KEYS
+from admitdiff.envs.transforms import CHUNK_VALID, TRACE_VALID
 from admitdiff.evaluation.metrics import episode_metrics
+from admitdiff.evaluation.policy_module import LATENCY, ChunkPolicy
 from admitdiff.evaluation.results import atomic_write_json, summarize, write_episodes_csv, write_traces
-
-LATENCY = "policy_latency_s"
-
-
-class FacadePolicy(TensorDictModuleBase):
-    """TensorDict policy over ``n_envs`` independent facade states of one ``AdmitDiffPolicy``.
-
-    Reads the policy's observation keys (batch (n_envs,) or unbatched), resets the facade of every env
-    whose ``is_init`` is set, writes ``action`` (28,) per env and the inference latency (s) of the calls
-    that predicted a new chunk (NaN for the calls served from the action queue).
-    """
-
-    def __init__(self, policy, n_envs: int, seed: int = 0):
-        super().__init__()
-        self.policy = policy.eval()
-        self.obs_keys = list(policy.config.obs_spec())
-        self.in_keys = self.obs_keys + ["is_init"]
-        self.out_keys = ["action", LATENCY]
-        # shallow copies share the network; each gets its own queues on reset()
-        self.facades = [copy.copy(policy) for _ in range(n_envs)]
-        for f in self.facades:
-            f.reset()
-        self.generator = torch.Generator().manual_seed(seed)
-
-    @torch.no_grad()
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        batched = td.batch_dims > 0
-        n = td.batch_size[0] if batched else 1
-        actions, lat = [], []
-        for b in range(n):
-            sub = td[b] if batched else td
-            if bool(sub.get("is_init").reshape(-1)[0]):
-                self.facades[b].reset()
-            obs = {k: sub.get(k) for k in self.obs_keys}
-            infers = not self.facades[b]._action_queue  # this call predicts a new chunk
-            t0 = time.perf_counter()
-            a = self.facades[b].select_action(obs, self.generator)
-            lat.append(time.perf_counter() - t0 if infers else float("nan"))
-            actions.append(a.to(torch.float64))
-        if batched:
-            td.set("action", torch.stack(actions))
-            td.set(LATENCY, torch.tensor(lat, dtype=torch.float64).view(n, 1))
-        else:
-            td.set("action", actions[0])
-            td.set(LATENCY, torch.tensor([lat[0]], dtype=torch.float64))
-        return td
 
 
 def method_label(export_config: dict, mode: str) -> str:
@@ -94,13 +51,11 @@ def _git_commit() -> str | None:
         return None
 
 
-def _make_env(task: str, mode: str, cameras: tuple[str, ...], image_size: int):
-    from torchrl.envs import InitTracker, TransformedEnv
-
+def _make_env(task: str, mode: str, action_horizon: int, cameras: tuple[str, ...], image_size: int):
     from admitdiff.envs import make_env
 
-    env = make_env(task, mode=mode, low_dim=not cameras, cameras=cameras or None, image_size=image_size)
-    return TransformedEnv(env, InitTracker())
+    return make_env(task, mode=mode, action_horizon=action_horizon, low_dim=not cameras,
+                    cameras=cameras or None, image_size=image_size)
 
 
 def _episodes_from_batches(batches: list[TensorDictBase], n_envs: int, quota: int) -> list[list[dict]]:
@@ -130,21 +85,11 @@ def _episode_done_counts(batches, n_envs) -> list[int]:
     return counts
 
 
-def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials: int = 20, workers: int = 1,
-             video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
-             num_steps: int | None = None) -> dict:
-    """Evaluate an exported policy; returns the summary dict and writes the results folder."""
-    from torchrl.collectors import Collector
-    from torchrl.envs import ParallelEnv, SerialEnv
-    from tqdm import tqdm
-
+def _load_checked(task: str, policy_dir: Path, video: bool):
+    """The export, checked against the task's env before any episode: (policy, export config, env factory
+    arguments). Refuses another task, observation set or action layout naming what differs."""
     from admitdiff.training.export import check_compatible, load_policy, read_export_config
 
-    if task not in keys.TASKS:
-        raise UserError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
-    if trials < 1 or workers < 1:
-        raise UserError(f"trials and workers must be >= 1, got {trials} and {workers}")
-    policy_dir = Path(policy_dir)
     if not (policy_dir / "config.json").is_file():
         raise UserError(f"policy {policy_dir}: not a policy export (no config.json there); give the export folder "
                         "a training run wrote, <run_dir>/export")
@@ -155,28 +100,25 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     image_size = int(spec[keys.CAMERA_KEYS[cams[0]]][-1]) if cams else 96
     record = ("global",) if video and "global" not in cams else ()
     env_cams = tuple(dict.fromkeys(cams + record))
-    factory = functools.partial(_make_env, task, mode, env_cams, image_size)
-    probe = factory()
+    probe = _make_env(task, "admittance", policy.config.action_horizon, env_cams, image_size).base_env
     env_spec = {k: tuple(v.shape) for k, v in probe.observation_spec.items()}
     probe.close()
-    try:  # refuses another task, observation set or action layout, before any episode or results folder
+    try:
         check_compatible(export_cfg, task, env_spec)
     except ValueError as e:
         raise UserError(f"policy {policy_dir} cannot run on task {task!r}: {e}") from e
-    method = method_label(export_cfg, mode)
-    run = Path(out) if out else Path("results") / f"{task}_{method}"
-    run.mkdir(parents=True, exist_ok=True)
+    return policy, export_cfg, (env_cams, image_size)
 
-    n_envs = workers
-    env = ParallelEnv(n_envs, factory) if n_envs > 1 else SerialEnv(1, factory)
-    env.set_seed(EPISODE_SEED_MIN + 1000 * seed)
-    quota = math.ceil(trials / n_envs)
-    fpolicy = FacadePolicy(policy, n_envs, seed=seed)
-    max_steps = int(round(probe_seconds(task) / keys.POLICY_DT)) + 1
-    collector = Collector(env, fpolicy, frames_per_batch=n_envs * 10, total_frames=-1)
-    t0 = time.perf_counter()
+
+def _collect(env, module: ChunkPolicy, n_envs: int, quota: int, max_chunks: int, desc: str,
+             progress: bool) -> list[TensorDictBase]:
+    """Run the collector until every env has finished ``quota`` episodes; the batches (n_envs, T) of chunks."""
+    from torchrl.collectors import Collector
+    from tqdm import tqdm
+
+    collector = Collector(env, module, frames_per_batch=n_envs * 4, total_frames=-1)
     batches: list[TensorDictBase] = []
-    bar = tqdm(total=quota * n_envs, desc=f"eval {task}/{method}", unit="ep", disable=not progress)
+    bar = tqdm(total=quota * n_envs, desc=desc, unit="ep", disable=not progress)
     done_prev = 0
     try:
         for batch in collector:
@@ -187,34 +129,73 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
             done_prev = done_now
             if all(c >= quota for c in counts):
                 break
-            if sum(b.numel() for b in batches) > 20 * quota * n_envs * max_steps:
+            if sum(b.numel() for b in batches) > 20 * quota * n_envs * max_chunks:
                 raise RuntimeError("evaluation did not finish its episodes (env never done?)")
     finally:
         bar.close()
         collector.shutdown()  # also closes the env
         if not env.is_closed:
             env.close()
+    return batches
+
+
+def _episode_record(ep: list[TensorDictBase], mode: str) -> tuple[dict, dict, list[np.ndarray] | None]:
+    """One episode (its chunk steps) -> (metrics row, 500 Hz traces, video frames or None)."""
+    nxt = [s.get("next") for s in ep]
+    valid = [n.get(CHUNK_VALID) for n in nxt]                        # (Ta,) each
+    tr = {k: torch.cat([n.get(k)[n.get(TRACE_VALID)] for n in nxt]).numpy() for k in TRACE_KEYS}
+    success = bool(nxt[-1].get(keys.SUCCESS)[valid[-1]][-1].reshape(-1)[0])
+    steps = int(sum(int(v.sum()) for v in valid))
+    lat = [float(s.get(LATENCY).reshape(-1)[0]) for s in ep]        # one forward pass per chunk
+    m = episode_metrics(success=success, duration_s=steps * keys.POLICY_DT, force=tr[keys.TRACE_FORCE],
+                        force_desired=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], dt=keys.PHYSICS_DT,
+                        latencies_s=lat, mode=mode)
+    row = {"seed": int(ep[0].get(EPISODE_SEED)[0].reshape(-1)[0]), **m.to_dict()}
+    frames = None
+    if keys.IMAGE_GLOBAL in ep[0].keys():   # the reset image, then every executed step's
+        imgs = [ep[0].get(keys.IMAGE_GLOBAL)[-1:]] + [n.get(keys.IMAGE_GLOBAL)[v] for n, v in zip(nxt, valid)]
+        frames = [f.permute(1, 2, 0).numpy() for f in torch.cat(imgs)]
+    return row, tr, frames
+
+
+def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials: int = 20, workers: int = 1,
+             video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
+             num_steps: int | None = None) -> dict:
+    """Evaluate an exported policy; returns the summary dict and writes the results folder."""
+    from torchrl.envs import ParallelEnv, SerialEnv
+
+    if task not in keys.TASKS:
+        raise UserError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
+    if trials < 1 or workers < 1:
+        raise UserError(f"trials and workers must be >= 1, got {trials} and {workers}")
+    policy_dir = Path(policy_dir)
+    policy, export_cfg, (env_cams, image_size) = _load_checked(task, policy_dir, video)
+    ta = policy.config.action_horizon
+    method = method_label(export_cfg, mode)
+    run = Path(out) if out else Path("results") / f"{task}_{method}"
+    run.mkdir(parents=True, exist_ok=True)
+
+    n_envs = workers
+    factory = functools.partial(_make_env, task, mode, ta, env_cams, image_size)
+    env = ParallelEnv(n_envs, factory) if n_envs > 1 else SerialEnv(1, factory)
+    env.set_seed(EPISODE_SEED_MIN + 1000 * seed)
+    quota = math.ceil(trials / n_envs)
+    max_chunks = math.ceil(probe_seconds(task) / keys.POLICY_DT / ta) + 1
+    t0 = time.perf_counter()
+    batches = _collect(env, ChunkPolicy(policy=policy, seed=seed, num_steps=num_steps), n_envs, quota, max_chunks,
+                       f"eval {task}/{method}", progress)
     wall = time.perf_counter() - t0
     episodes = [ep for env_eps in _episodes_from_batches(batches, n_envs, quota) for ep in env_eps][:trials]
 
     rows = []
-    dt = keys.PHYSICS_DT
     for i, ep in enumerate(episodes):
-        nxt = [s.get("next") for s in ep]
-        ep_seed = int(ep[0].get(EPISODE_SEED).reshape(-1)[0])
-        tr = {k: torch.cat([n.get(k) for n in nxt]).numpy() for k in TRACE_KEYS}
-        success = bool(nxt[-1].get(keys.SUCCESS).reshape(-1)[0])
-        lat = [x for x in (float(s.get(LATENCY).reshape(-1)[0]) for s in ep) if x == x]  # chunk inferences only
-        m = episode_metrics(success=success, duration_s=len(ep) * keys.POLICY_DT, force=tr[keys.TRACE_FORCE],
-                            force_desired=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], dt=dt,
-                            latencies_s=lat, mode=mode)
-        rows.append({"seed": ep_seed, **m.to_dict()})
-        write_traces(run / "traces" / f"ep_{ep_seed}.npz", dt, force=tr[keys.TRACE_FORCE],
+        row, tr, frames = _episode_record(ep, mode)
+        rows.append(row)
+        write_traces(run / "traces" / f"ep_{row['seed']}.npz", keys.PHYSICS_DT, force=tr[keys.TRACE_FORCE],
                      force_d=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], pos_d=tr[keys.TRACE_POS_DESIRED],
                      pos_cmd=tr[keys.TRACE_POS_CMD])
-        if video and i < n_envs:
-            frames = [s.get(keys.IMAGE_GLOBAL).permute(1, 2, 0).numpy() for s in ep]
-            _write_mp4(run / "videos" / f"ep_{ep_seed}.mp4", frames)
+        if video and i < n_envs and frames is not None:
+            _write_mp4(run / "videos" / f"ep_{row['seed']}.mp4", frames)
     write_episodes_csv(run / "episodes.csv", rows)
     summary = summarize(rows)
     summary.update({"task": task, "method": method, "mode": mode, "wall_s": round(wall, 1)})
@@ -222,7 +203,9 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     atomic_write_json(run / "meta.json", {
         "task": task, "method": method, "mode": mode, "policy": str(policy_dir.resolve()), "trials": trials,
         "workers": workers, "seed": seed, "episode_seeds": [r["seed"] for r in rows], "commit": _git_commit(),
-        "wall_s": round(wall, 1), "policy_config": export_cfg, "torch": torch.__version__})
+        "wall_s": round(wall, 1), "action_horizon": ta, "policy_batch": n_envs,
+        "latency": "wall time of one batched forward pass over the workers' observations",
+        "policy_config": export_cfg, "torch": torch.__version__})
     return summary
 
 
