@@ -12,6 +12,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+import torch
 
 from admitdiff.sim.tasks import tools
 from admitdiff.sim.tasks.base import TaskConfig, TaskSim
@@ -276,21 +277,19 @@ def test_insertion_jam_at_the_rim_is_a_failure(sims):
 # ------------------------------------------------------------------------------------------------ the grasp holds
 def _grasp_with_demonstrator(task: str, seed: int):
     """Run the task's demonstrator until the tool is lifted; return (sim, demo, obs) with the hand holding it."""
-    from admitdiff.demos import DEMONSTRATORS, make_sim, observe
-    from admitdiff.demos.base import DEMO_STREAM, DemoNoise
-    from admitdiff import keys
-    from admitdiff.sim.executor import Executor
+    from admitdiff.demos import DEMONSTRATORS, make_sim
+    from admitdiff.demos.base import DEMO_STREAM, DemoNoise, demo_env, observation
 
     sim = make_sim(task)
-    sim.reset(seed=seed)
-    ex = Executor(sim, sim.task.cfg.admittance_config())
+    env = demo_env(sim)
+    env.base_env.seed_next_episode(seed)
+    td = env.reset()
     demo = DEMONSTRATORS[task](sim, np.random.default_rng([seed, DEMO_STREAM]), DemoNoise.none())
-    ex.last_point[keys.ACTION_FORCE] = 0.0
-    obs = observe(sim)
-    demo.start(obs, ex.last_point.copy())
+    obs = observation(td)
+    demo.start(obs, env.base_env.executor.last_point.copy())
     for _ in range(200):
-        ex.execute(demo.act(obs))
-        obs = observe(sim)
+        td = env.step(td.set("action", torch.from_numpy(demo.act(obs))[None]))["next"]
+        obs = observation(td)
         if demo.phase == "approach":
             return sim, obs
     raise AssertionError(f"{task}: the demonstrator never finished the pick")

@@ -6,7 +6,7 @@ metadata). ``DEMONSTRATORS`` maps task names to demonstrator classes.
 """
 
 from admitdiff.demos.base import (DEMO_GAINS, DEMO_PHASE, DEMO_POINT, LIMIT_NAMES, PHASES, TRACE_KEYS,
-                                  TRACE_LIMITS, DemoNoise, Demonstrator, EpisodeRecord, make_sim, observe,
+                                  TRACE_LIMITS, DemoNoise, Demonstrator, EpisodeRecord, make_sim, demo_env, observation,
                                   run_episode)
 from admitdiff.demos.door import DoorDemonstrator
 from admitdiff.demos.drawer import DrawerDemonstrator
@@ -20,7 +20,7 @@ DEMONSTRATORS: dict[str, type[Demonstrator]] = {
 }
 
 __all__ = [
-    "DEMONSTRATORS", "Demonstrator", "DemoNoise", "EpisodeRecord", "run_episode", "make_sim", "observe",
+    "DEMONSTRATORS", "Demonstrator", "DemoNoise", "EpisodeRecord", "run_episode", "make_sim", "demo_env", "observation",
     "DoorDemonstrator", "DrawerDemonstrator", "InsertionDemonstrator", "WipeDemonstrator", "DrawDemonstrator",
     "PHASES",
     "DEMO_POINT", "DEMO_GAINS", "DEMO_PHASE", "TRACE_LIMITS", "TRACE_KEYS", "LIMIT_NAMES",

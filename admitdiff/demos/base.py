@@ -39,14 +39,15 @@ import numpy as np
 import torch
 
 from admitdiff import geometry as geo
+from admitdiff import geometry_np as gnp
 from admitdiff import keys
 
 # ---- extra per-step keys of a demonstration (besides the observation keys and keys.ACTION) -------------
 DEMO_POINT = "demo_point"        # (T, 28) the demonstrator's commanded point [p_d | R_d | fingers | F_d]
 DEMO_GAINS = "demo_gains"        # (T, 9) admittance gains per axis: M (kg) x,y,z | B (N s/m) | K (N/m)
 DEMO_PHASE = "demo_phase"        # (T,) int64, index into the demonstrator's ``phase_names``
-TRACE_LIMITS = "trace_limits"    # (T, 4) int64, substeps each safety limit acted, in LIMIT_NAMES order
-LIMIT_NAMES = ("deviation_clamped", "speed_clamped", "force_limited", "workspace_clamped")
+TRACE_LIMITS = keys.TRACE_LIMITS  # (T, 4) int64, substeps each safety limit acted, in LIMIT_NAMES order
+LIMIT_NAMES = keys.LIMIT_NAMES
 TRACE_KEYS = (keys.TRACE_FORCE, keys.TRACE_FORCE_DESIRED, keys.TRACE_POS_CMD, keys.TRACE_POS_DESIRED,
               keys.TRACE_POS)       # each (T, n_sub, 3), world frame (StepTrace fields)
 
@@ -88,19 +89,17 @@ class DemoNoise:
 
 def quat_to_r6(q: np.ndarray) -> np.ndarray:
     """(4,) wxyz -> (6,) rotation6d (first two columns of R), numpy float64."""
-    return geo.quat_to_rotation6d(torch.as_tensor(q, dtype=torch.float64)).numpy()
+    return gnp.quat_to_rotation6d(np.asarray(q, dtype=np.float64))
 
 
 def mat_to_r6(R: np.ndarray) -> np.ndarray:
-    return geo.matrix_to_rotation6d(torch.as_tensor(np.asarray(R), dtype=torch.float64)).numpy()
-
-
-from admitdiff.sim.tasks.tools import quat_mul, yaw_quat  # noqa: E402,F401  (one copy; re-exported)
+    """(3, 3) rotation -> (6,) rotation6d (its first two columns), numpy float64."""
+    return gnp.matrix_to_rotation6d(np.asarray(R, dtype=np.float64))
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
-    out = geo.quat_slerp(torch.as_tensor(q0, dtype=torch.float64), torch.as_tensor(q1, dtype=torch.float64), s)
-    return out.numpy()
+    """Shortest-arc slerp (4,) from ``q0`` (s = 0) to ``q1`` (s = 1), canonical sign."""
+    return gnp.quat_slerp(np.asarray(q0, dtype=np.float64), np.asarray(q1, dtype=np.float64), float(s))
 
 
 def palm_bounds(sim) -> tuple[np.ndarray, np.ndarray]:
@@ -286,22 +285,28 @@ class EpisodeRecord:
         return self.steps[DEMO_PHASE] == names.index(phase)
 
 
-def observe(sim, render: bool = False) -> dict[str, np.ndarray]:
-    """The observation of the current state: keys.EE_POS, EE_ROT6D, FINGERS, WRENCH, WRENCH_EE, OBJECT_STATE
-    (+ camera images uint8 (C, H, W) when ``render``)."""
-    r = sim.robot
-    obs = {
-        keys.EE_POS: r.ee_pos().copy(),
-        keys.EE_ROT6D: mat_to_r6(r.ee_mat().copy()),
-        keys.FINGERS: r.fingers(),
-        keys.WRENCH: r.wrench("world"),
-        keys.WRENCH_EE: r.wrench("ee"),
-        keys.OBJECT_STATE: sim.object_state(),
-    }
-    if render:
-        for cam, img in sim.render().items():
-            obs[keys.CAMERA_KEYS[cam]] = img
-    return obs
+DEMO_OBS_KEYS = (keys.EE_POS, keys.EE_ROT6D, keys.FINGERS, keys.WRENCH, keys.WRENCH_EE, keys.OBJECT_STATE)
+
+
+def demo_env(sim, mode: str = "admittance", max_seconds: float | None = None):
+    """The execution path of demonstrations over a built ``TaskSim``: ``TransformedEnv(AdmitDiffEnv,
+    ChunkExecution(action_horizon=1))``: one reactive decision per 10 Hz step, run to the demonstrator's end
+    (no termination on success). The env does not close ``sim`` (a collection worker reuses it)."""
+    from torchrl.envs import TransformedEnv
+
+    from admitdiff.envs.base import AdmitDiffEnv
+    from admitdiff.envs.transforms import ChunkExecution
+
+    base = AdmitDiffEnv(sim.task.name, sim=sim, end_on_success=False, max_seconds=max_seconds)
+    return TransformedEnv(base, ChunkExecution(mode=mode, action_horizon=1))
+
+
+def observation(td) -> dict[str, np.ndarray]:
+    """What a demonstrator (and the store) sees of the env's output ``td``: the last executed step of
+    keys.EE_POS, EE_ROT6D, FINGERS, WRENCH, WRENCH_EE, OBJECT_STATE (+ camera images uint8 (C, H, W))."""
+    present = set(td.keys())
+    names = DEMO_OBS_KEYS + tuple(k for k in keys.CAMERA_KEYS.values() if k in present)
+    return {k: td.get(k)[-1].numpy() for k in names}
 
 
 def _demo_class(task_name: str) -> type[Demonstrator]:
@@ -328,68 +333,56 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
     """Run one randomized scripted demonstration of ``task_name`` with world seed ``seed``.
 
     ``sim`` may be a reused TaskSim of the same task (it is reset here; pass ``render=True`` only if it has
-    cameras). ``mode`` is the Executor mode ('admittance' as demonstrations are; 'position' ignores F_d).
-    The episode ends when the demonstrator is done, the task reports a failure, the wrist force passes
-    ``UNSTABLE_FORCE_N`` (a numerical blow-up; marked failed), or after ``max_seconds`` (default: the task's
-    ``episode_seconds``). Success is the task's predicate at the end.
+    cameras). The points are executed through the one execution path (:func:`demo_env`) in ``mode``
+    ('admittance' as demonstrations are; 'position' ignores F_d). The episode ends when the demonstrator is
+    done, the task reports a failure, the wrist force passes ``UNSTABLE_FORCE_N`` (a numerical blow-up;
+    marked failed), or after ``max_seconds`` (default: the task's ``episode_seconds``). Success is the
+    task's predicate at the end.
     """
+
     cls = _demo_class(task_name)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     seed = int(seed)
-    from admitdiff.sim.executor import Executor
-
     if sim is None:
         sim = make_sim(task_name, render=render)
     elif sim.task.name != task_name:
         raise ValueError(f"run_episode({task_name!r}): the given sim runs task {sim.task.name!r}")
     if render and sim.cameras is None:
         raise ValueError("run_episode(render=True) needs a sim built with cameras (make_sim(task, render=True))")
-    params = sim.reset(seed=seed)
-    adm = sim.task.cfg.admittance_config()
-    ex = Executor(sim, adm, mode)
+    env = demo_env(sim, mode, max_seconds)
+    env.base_env.seed_next_episode(seed)
+    td = env.reset()
+    base = env.base_env
+    adm = base.executor.config
     demo = cls(sim, np.random.default_rng([seed, DEMO_STREAM]), noise)
-    ex.last_point[keys.ACTION_FORCE] = 0.0   # start from "no force wanted", not from the sensor's noise
-    obs = observe(sim, render)
-    demo.start(obs, ex.last_point.copy())
-    limit_s = sim.time_limit if max_seconds is None else float(max_seconds)
-    max_steps = max(1, round(limit_s / keys.POLICY_DT))
+    obs = observation(td) if render else _without_images(observation(td))
+    demo.start(obs, base.executor.last_point.copy())
     gains = np.concatenate([np.asarray(adm.mass), np.asarray(adm.damping), np.asarray(adm.stiffness)])
-
     rows: dict[str, list] = {}
     failure = None
-    for _ in range(max_steps):
+    for _ in range(base.max_steps):
         point = demo.act(obs)
         if point is None:
             break
-        phase = demo.last_phase
-        trace = ex.execute(point)
-        label = step_label(sim, point)
+        nxt = env.step(td.set("action", torch.from_numpy(point)[None]))["next"]
+        after = observation(nxt) if render else _without_images(observation(nxt))
         row = dict(obs)
-        row.update({keys.ACTION: label, DEMO_POINT: point, DEMO_GAINS: gains, DEMO_PHASE: phase,
-                    TRACE_LIMITS: np.array([trace.limits[k] for k in LIMIT_NAMES]),
-                    keys.TRACE_FORCE: trace.force, keys.TRACE_FORCE_DESIRED: trace.force_desired,
-                    keys.TRACE_POS_CMD: trace.pos_cmd, keys.TRACE_POS_DESIRED: trace.pos_desired,
-                    keys.TRACE_POS: trace.pos})
+        row.update({keys.ACTION: step_label(after, point), DEMO_POINT: point, DEMO_GAINS: gains,
+                    DEMO_PHASE: demo.last_phase, TRACE_LIMITS: nxt.get(keys.TRACE_LIMITS)[-1].numpy()})
+        row.update({k: nxt.get(k).numpy() for k in TRACE_KEYS})       # (n_sub, 3) each: Ta = 1
         for k, v in row.items():
             rows.setdefault(k, []).append(v)
         failure = sim.task.failure(sim)
-        peak = float(np.abs(trace.force).max())
+        peak = float(np.abs(row[keys.TRACE_FORCE]).max())
         if failure is None and not peak < UNSTABLE_FORCE_N:   # also catches NaN
             failure = f"unstable: the wrist force reached {peak:.0f} N (> {UNSTABLE_FORCE_N:.0f} N)"
-        obs = observe(sim, render)
-        if failure is not None:
+        obs, td = after, nxt
+        if failure is not None or bool(nxt.get("done")):
             break
     if not rows:
         raise RuntimeError(f"{cls.__name__} produced no step")
-    steps: dict[str, np.ndarray] = {}
-    for k, v in rows.items():
-        arr = np.stack(v)
-        if k == DEMO_PHASE or k == TRACE_LIMITS:
-            arr = arr.astype(np.int64)
-        elif arr.dtype != np.uint8:
-            arr = arr.astype(np.float64)
-        steps[k] = arr
+    steps = _stack_rows(rows)
     success = bool(sim.success()) and failure is None
     info = _summary(steps, cls)
     info.update({"demonstrator": cls.__name__, "mode": mode, "failure": failure, "n_steps": len(steps[DEMO_PHASE]),
@@ -398,8 +391,24 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
                  "labels": LABEL_CONVENTION, "demo_notes": _plain(demo.notes),
                  "final_object_state": _plain(obs[keys.OBJECT_STATE]), "mujoco_warnings": sim.check_warnings()})
     meta = {"seed": seed, "success": success, "task": task_name, "rate_hz": 1.0 / keys.POLICY_DT,
-            "params": {k: float(v) for k, v in params.items()}, "info": info}
+            "params": {k: float(v) for k, v in base.params.items()}, "info": info}
     return EpisodeRecord(steps=steps, meta=meta)
+
+
+def _without_images(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k: v for k, v in obs.items() if k in DEMO_OBS_KEYS}
+
+
+def _stack_rows(rows: dict[str, list]) -> dict[str, np.ndarray]:
+    steps: dict[str, np.ndarray] = {}
+    for k, v in rows.items():
+        arr = np.stack(v)
+        if k == DEMO_PHASE or k == TRACE_LIMITS:
+            arr = arr.astype(np.int64)
+        elif arr.dtype != np.uint8:
+            arr = arr.astype(np.float64)
+        steps[k] = arr
+    return steps
 
 
 def _summary(steps: dict[str, np.ndarray], cls: type[Demonstrator]) -> dict[str, Any]:
@@ -437,14 +446,14 @@ def _plain(x: Any) -> Any:
     return x
 
 
-def step_label(sim, point: np.ndarray) -> np.ndarray:
-    """The action LABEL of a just-executed step (28,): the EE pose actually reached (position + rotation6d,
-    world), the commanded finger targets, and the filtered measured wrist force (world, FORCE SIGN of
-    keys.py) at the end of the step. Shared by scripted and teleoperated demonstrations."""
-    r = sim.robot
+def step_label(after: dict[str, np.ndarray], point: np.ndarray) -> np.ndarray:
+    """The action LABEL of a just-executed step (28,) from the observation ``after`` it (:func:`observation`):
+    the EE pose actually reached (position + rotation6d, world), the commanded finger targets, and the
+    filtered measured wrist force (world, FORCE SIGN of keys.py) at the end of the step. Shared by scripted
+    and teleoperated demonstrations."""
     label = np.empty(keys.ACTION_DIM)
-    label[keys.ACTION_POS] = r.ee_pos()
-    label[keys.ACTION_ROT6D] = mat_to_r6(r.ee_mat().copy())
+    label[keys.ACTION_POS] = after[keys.EE_POS]
+    label[keys.ACTION_ROT6D] = after[keys.EE_ROT6D]
     label[keys.ACTION_FINGERS] = point[keys.ACTION_FINGERS]
-    label[keys.ACTION_FORCE] = r.wrench("world")[:3]
+    label[keys.ACTION_FORCE] = after[keys.WRENCH][:3]
     return label

@@ -10,7 +10,7 @@ each (50, 3)) and the safety-limit counts are part of the observation, for metri
 World seeds: every reset draws the episode's world seed from the env's RNG (seeded by ``set_seed``) in
 [EPISODE_SEED_MIN, 2^31), and reports it as ``episode_seed``; demonstration collection uses seeds below
 EPISODE_SEED_MIN, so no evaluation episode replays a training world. A caller that must replay a given
-world (a demonstrator) passes ``episode_seed`` in the reset tensordict.
+world (a demonstrator) names it with ``base_env.seed_next_episode(seed)`` before ``reset``.
 
 Reward: 1.0 on the step the success predicate first holds, else 0. ``terminated`` on success (unless
 ``end_on_success=False``, as demonstrations run to their end) or on a task failure (jam, broken tip);
@@ -133,10 +133,16 @@ class ExecutionEnv(EnvBase):
         return obs
 
     # EnvBase API
+    def seed_next_episode(self, seed: int) -> None:
+        """The world seed of the next reset only (a demonstration's ``seed + i``); later resets draw again."""
+        if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+            raise ValueError(f"world seed must be an int >= 0, got {seed!r}")
+        self._next_seed = int(seed)
+
+    _next_seed: int | None = None
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        seed = None
-        if tensordict is not None and EPISODE_SEED in tensordict.keys():
-            seed = int(tensordict.get(EPISODE_SEED).reshape(-1)[0])
+        seed, self._next_seed = self._next_seed, None
         self._reset_world(seed)
         self.executor.reset()
         # the first knot asks for no force, not for the sensor's noise at rest
@@ -167,8 +173,11 @@ class ExecutionEnv(EnvBase):
         td.set("truncated", torch.tensor([truncated]))
         return td
 
+    _owns_sim = True  # a sim handed in by the caller (a collection worker's) outlives the env
+
     def close(self, *, raise_if_closed: bool = True) -> None:
-        self.sim.close()
+        if self._owns_sim:
+            self.sim.close()
         super().close(raise_if_closed=raise_if_closed)
 
 
@@ -201,6 +210,7 @@ class AdmitDiffEnv(ExecutionEnv):
         from admitdiff.control.admittance import AdmittanceConfig
         from admitdiff.sim.tasks.base import TaskConfig, TaskSim
 
+        owns_sim = sim is None
         if sim is not None:
             if sim.task.name != task:
                 raise ValueError(f"AdmitDiffEnv({task!r}): the given sim runs task {sim.task.name!r}")
@@ -210,6 +220,7 @@ class AdmitDiffEnv(ExecutionEnv):
             cfg = TaskConfig.load(task)
             cams = () if low_dim else tuple(cameras if cameras is not None else cfg.cameras)
             sim = TaskSim(task, cfg, render=bool(cams), image_size=image_size, cameras=cams)
+        self._owns_sim = owns_sim
         self.task_name, self.low_dim, self.cameras, self.sim = task, not cams, cams, sim
         adm = dict(cfg.admittance, **(admittance_overrides or {}))
         self.executor = Executor(self.sim, AdmittanceConfig.from_dict(adm))

@@ -2,8 +2,8 @@
 
 The loop runs at the policy rate (10 Hz). Each update: the device is read, the wrist pose is mapped and the
 hand retargeted (``TeleopSession``), and the resulting pose + finger targets are executed for 0.1 s by the
-SAME execution layer as policies and scripted demonstrators (``sim.executor.Executor`` in admittance mode,
-500 Hz admittance against the live F/T). The operator asks for no force (F_d = 0): the arm is compliant to
+SAME execution path as policies and scripted demonstrators (``demos.base.demo_env``: ChunkExecution over
+the task env, one point per step, admittance mode: 500 Hz admittance against the live F/T). The operator asks for no force (F_d = 0): the arm is compliant to
 contact with the task's gains, and the operator regulates force through the vibration feedback, as in the
 paper's system. Headless, the feedback is a terminal force gauge; with ``--haptics PORT`` it also goes to
 the vibration-motor controller.
@@ -49,8 +49,9 @@ def _report_calibration(info: dict, out, seen: set) -> None:
 def run_teleop(task: str, device: str, *, record: str | None = None, seed: int = 0, max_seconds: float | None = None,
                haptics_port: str | None = None, images: bool = False, gauge: bool = True, stream=None) -> dict:
     """Run one teleoperated episode; returns a summary (and the episode index when recorded)."""
-    from admitdiff.demos.base import observe, step_label
-    from admitdiff.sim.executor import Executor
+    import torch
+
+    from admitdiff.demos.base import demo_env, observation, step_label
     from admitdiff.sim.tasks.base import TaskSim
     from admitdiff.teleop.devices import open_device
     from admitdiff.teleop.haptics import HapticsConfig, HapticsSender
@@ -64,15 +65,17 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
         dev = open_device(device)
     haptics = HapticsSender(HapticsConfig(), port=haptics_port) if haptics_port else None
     sim = TaskSim(task, render=images, cameras=None if images else ())
-    params = sim.reset(seed=seed)
-    ex = Executor(sim, sim.task.cfg.admittance_config(), "admittance")
+    env = demo_env(sim, "admittance", max_seconds)   # the one execution path, one point per step
+    env.base_env.seed_next_episode(seed)
+    td = env.reset()
+    params = env.base_env.params
     session = TeleopSession(dev, haptics=haptics, config=TeleopConfig(calibrate_scale=True))
     r = sim.robot
     session.start(r.ee_pos().copy(), r.ee_quat().copy(), r.fingers())
     limit = sim.time_limit if max_seconds is None else float(max_seconds)
     out = stream or sys.stderr
     rows: dict[str, list] = {}
-    obs = observe(sim, images)
+    obs = observation(td)
     steps, warned, seen = 0, False, set()
     t0 = time.perf_counter()
     try:
@@ -82,14 +85,17 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
                 break
             _report_calibration(cmd.info, out, seen)
             point = cmd.action(force_d=np.zeros(3))
-            ex.execute(point)
+            td = env.step(td.set("action", torch.from_numpy(point)[None]))["next"]
             steps += 1
+            after = observation(td)
             row = dict(obs)
-            row[keys.ACTION] = step_label(sim, point)
+            row[keys.ACTION] = step_label(after, point)
             row["pos_cmd"] = point
             for k, v in row.items():
                 rows.setdefault(k, []).append(v)
-            obs = observe(sim, images)
+            obs = after
+            if bool(td.get("done")):
+                break
             if haptics is not None and haptics.degraded and not warned:
                 print(f"\nwarning: haptics port {haptics_port} lost ({haptics.last_error}); continuing without "
                       "vibration feedback", file=out)
@@ -107,7 +113,6 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
     summary = {"task": task, "device": device, "seed": seed, "steps": steps, "success": bool(success),
                "wall_s": round(time.perf_counter() - t0, 2), "hand_scale": session.hand_scale}
     if record and steps:
-        import torch
 
         from admitdiff.data import EpisodeMeta, EpisodeStore
 
@@ -118,5 +123,6 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
                            info={"source": "teleop", "device": device, "force_d": "zero (compliant)"})
         summary["episode"] = store.append_episode(ep, meta)
         summary["store"] = str(record)
+    env.close()
     sim.close()
     return summary
