@@ -43,14 +43,18 @@ _TINY = 2.2250738585072014e-308   # smallest normal float64
 
 @register_jitable
 def quat_mul(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``q_a * q_b`` (4,): the rotation ``R_a R_b``. No normalisation (as ``mju_mulQuat``)."""
+    """Hamilton product ``q_a * q_b`` (4,): the rotation ``R_a R_b``. No normalisation (as ``mju_mulQuat``).
+
+    Grouped as geometry.py's ``w = aw bw - av.bv``, ``v = (aw bv + bw av) + av x bv``, so the two differ only
+    where torch fuses a multiply-add in the cross product (1 ulp); with ``q_a`` a yaw it equals ``mju_mulQuat``.
+    """
     aw, ax, ay, az = q_a[0], q_a[1], q_a[2], q_a[3]
     bw, bx, by, bz = q_b[0], q_b[1], q_b[2], q_b[3]
     out = np.empty(4)
-    out[0] = aw * bw - ax * bx - ay * by - az * bz
-    out[1] = aw * bx + ax * bw + ay * bz - az * by
-    out[2] = aw * by - ax * bz + ay * bw + az * bx
-    out[3] = aw * bz + ax * by - ay * bx + az * bw
+    out[0] = aw * bw - (ax * bx + ay * by + az * bz)
+    out[1] = (aw * bx + bw * ax) + (ay * bz - az * by)
+    out[2] = (aw * by + bw * ay) + (az * bx - ax * bz)
+    out[3] = (aw * bz + bw * az) + (ax * by - ay * bx)
     return out
 
 

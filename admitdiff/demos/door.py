@@ -19,8 +19,10 @@ import math
 import numpy as np
 
 from admitdiff import keys
-from admitdiff.demos.base import Demonstrator, palm_bounds, quat_mul, yaw_quat
+from admitdiff.demos.base import Demonstrator, palm_bounds
+from admitdiff.geometry_np import quat_mul, yaw_quat
 from admitdiff.sim.scene import HOME_EE_QUAT
+from admitdiff.sim.tasks.door import HANDLE_ANGLE, HINGE_ANGLE, HINGE_XY
 
 # Hand orientation at the lever: home (palm down, fingers +x) yawed +90°: fingers +y, ring side +x (door),
 # thumb −x (robot).
@@ -47,7 +49,7 @@ class DoorDemonstrator(Demonstrator):
 
     def begin(self, obs):
         p = self.task.p
-        hx, hy = obs[keys.OBJECT_STATE][:2]                       # visible hinge line
+        hx, hy = obs[keys.OBJECT_STATE][HINGE_XY]                 # visible hinge line
         self.hinge = np.array([hx, hy])
         pivot = np.array([hx, hy, 0.0]) + self.task.handle_pivot_local()   # nominal lever pivot, world
         lo, hi = palm_bounds(self.sim)
@@ -86,7 +88,7 @@ class DoorDemonstrator(Demonstrator):
             else:
                 self.step_to(pos=self.pos - [0.0, 0.0, DESCENT_M_S * dt])
         elif self.phase == "press":
-            handle = obs[keys.OBJECT_STATE][3]
+            handle = obs[keys.OBJECT_STATE][HANDLE_ANGLE]
             force = self.force.copy()
             force[2] = min(self.press_force, force[2] + self.press_force / 5)   # ramp over 0.5 s
             pos = self.pos.copy()
@@ -104,7 +106,7 @@ class DoorDemonstrator(Demonstrator):
                 self.hold(0.3)
                 self._enter("release")
                 return
-            hinge_angle = obs[keys.OBJECT_STATE][2]
+            hinge_angle = obs[keys.OBJECT_STATE][HINGE_ANGLE]
             if hinge_angle > self._phi - 0.12:     # the door follows: advance (else wait for it)
                 self._phi = min(self.push_rad, self._phi + self.push_rad / self.push_steps)
             c, s = math.cos(self._phi), math.sin(self._phi)

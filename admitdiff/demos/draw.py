@@ -20,7 +20,7 @@ import numpy as np
 
 from admitdiff import keys
 from admitdiff.demos.grasping import GraspingDemonstrator
-from admitdiff.sim.tasks.draw import KEY_POINTS
+from admitdiff.sim.tasks.draw import INKED_FRACTION, KEY_POINTS, MARKER_DATUM, PATH_KEY_XY, TIP_POS
 
 CONTACT_N = 1.0            # N, F_z that ends the guarded descent (inside the ink band)
 DESCENT_M_S = 0.006        # m/s (the marker slides a few mm in the cage before its collar meets the ring finger)
@@ -37,6 +37,7 @@ PRESS_CREEP_M = 0.0005     # m per step of p_d z at a 100 % force error while dr
 
 class DrawDemonstrator(GraspingDemonstrator):
     task_name = "draw"
+    datum_slice = MARKER_DATUM
 
     def begin(self, obs):
         self.plan_pick(obs)
@@ -48,10 +49,10 @@ class DrawDemonstrator(GraspingDemonstrator):
         p = self.task.p
         F = obs[keys.WRENCH][:3]
         s = obs[keys.OBJECT_STATE]
-        tip = s[3:6]
+        tip = s[TIP_POS]
         dt = keys.POLICY_DT
         if self.phase == "approach":
-            key = s[6:6 + 2 * KEY_POINTS].reshape(KEY_POINTS, 2)
+            key = s[PATH_KEY_XY].reshape(KEY_POINTS, 2)
             if not self._planned:                       # carry high, then correct with the measured tip offset
                 self._planned = True
                 self.key = key.copy()
@@ -108,7 +109,7 @@ class DrawDemonstrator(GraspingDemonstrator):
                     force[:2] = 0.0
                     self.step_to(force=force)
                     return
-                self.notes["inked_at_release"] = float(s[-1])
+                self.notes["inked_at_release"] = float(s[INKED_FRACTION])
                 self.set_phase("release")
                 self.update(obs)
                 return

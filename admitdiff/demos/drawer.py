@@ -20,6 +20,7 @@ import numpy as np
 
 from admitdiff import keys
 from admitdiff.demos.base import Demonstrator
+from admitdiff.sim.tasks.drawer import CLOSED_FRONT_XY, OPENING
 
 _IF, _MF, _RF = slice(0, 4), slice(4, 8), slice(8, 12)
 PRE_HOOK = np.zeros(keys.FINGER_DIM)
@@ -54,7 +55,7 @@ class DrawerDemonstrator(Demonstrator):
 
     def begin(self, obs):
         p = self.task.p
-        x0, y0 = obs[keys.OBJECT_STATE][:2]                         # visible drawer pose
+        x0, y0 = obs[keys.OBJECT_STATE][CLOSED_FRONT_XY]            # visible drawer pose
         self.bar = np.array([x0, y0, 0.0]) + self.task.handle_local()   # nominal bar axis centre, world
         self.touch = self.bar + [-BAR_AHEAD_M, -BAR_SIDE_M, TOUCH_ABOVE_M]
         n = self.noise
@@ -109,7 +110,7 @@ class DrawerDemonstrator(Demonstrator):
             else:
                 self.step_to(pos=self.pos - [ENGAGE_M_S * dt, 0.0, 0.0])
         elif self.phase == "manipulate":
-            opening = obs[keys.OBJECT_STATE][2]
+            opening = obs[keys.OBJECT_STATE][OPENING]
             pulled = self.x_engaged - self.pos[0]
             if opening >= OPEN_FRACTION * self.travel or pulled > self.travel + 0.03:
                 self.notes["pull_opening_m"] = float(opening)

@@ -24,6 +24,7 @@ import numpy as np
 from admitdiff import keys
 from admitdiff.demos.grasping import GraspingDemonstrator
 from admitdiff.sim.tasks import tools
+from admitdiff.sim.tasks.insertion import BOARD_YAW, INSERTION_DEPTH, MARK_XY, PLUG_DATUM, PLUG_YAW, PRONG_TIP
 
 CONTACT_N = 2.0            # N
 DESCENT_M_S = 0.01         # m/s
@@ -42,6 +43,7 @@ SEAT_S = 2.5               # s, time allowed to seat
 
 class InsertionDemonstrator(GraspingDemonstrator):
     task_name = "insertion"
+    datum_slice = PLUG_DATUM
 
     def begin(self, obs):
         self.plan_pick(obs)
@@ -51,7 +53,7 @@ class InsertionDemonstrator(GraspingDemonstrator):
 
     def _yaw_error(self, s) -> float:
         """Heading the prong must still turn to match the hole (modulo 90°, the square's symmetry), rad."""
-        e = float(s[9] - s[3])
+        e = float(s[BOARD_YAW] - s[PLUG_YAW])
         return float((e + math.pi / 4) % (math.pi / 2) - math.pi / 4)
 
     def update(self, obs):
@@ -61,13 +63,13 @@ class InsertionDemonstrator(GraspingDemonstrator):
         F = obs[keys.WRENCH][:3]
         s = obs[keys.OBJECT_STATE]
         dt = keys.POLICY_DT
-        mark = s[7:9]
-        tip = s[4:7]
+        mark = s[MARK_XY]
+        tip = s[PRONG_TIP]
         top = p["socket_height_m"]                          # nominal board top (the true one is hidden)
         if self.phase == "approach":
             if self._stage_a == 0:                          # turn and carry with the nominal in-hand offset
                 self.hand_yaw = self._yaw_error(s)
-                datum_above_tip = s[2] - s[6]
+                datum_above_tip = s[PLUG_DATUM][2] - s[PRONG_TIP][2]
                 tgt = np.array([mark[0], mark[1], top + datum_above_tip + ABOVE_M + 0.03])
                 self.move(1.6, pos=tools.grasp_ee_pos(tgt, self.hand_yaw) + self.offset(self.noise.pos_std_m),
                           quat=tools.grasp_quat(self.hand_yaw))
@@ -89,7 +91,7 @@ class InsertionDemonstrator(GraspingDemonstrator):
             self._stage_a += 1
             return
         self._steps += 1
-        depth = float(s[10])
+        depth = float(s[INSERTION_DEPTH])
         if self.phase == "contact":
             if F[2] > CONTACT_N or depth > DROP_M or self._steps > 60:
                 self.notes["contact_found"] = bool(F[2] > CONTACT_N)

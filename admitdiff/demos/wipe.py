@@ -22,7 +22,9 @@ import numpy as np
 
 from admitdiff import keys
 from admitdiff.demos.grasping import GraspingDemonstrator
+from admitdiff import geometry_np as gnp
 from admitdiff.sim.tasks import tools
+from admitdiff.sim.tasks.wipe import ERASED_FRACTION, ERASER_DATUM, ERASER_YAW, MARK_XY
 
 CONTACT_N = 2.0            # N, F_z that ends a guarded descent
 DESCENT_M_S = 0.015        # m/s
@@ -37,6 +39,7 @@ DONE_FRACTION = 0.99       # stop stroking once the visible erased fraction reac
 
 class WipeDemonstrator(GraspingDemonstrator):
     task_name = "wipe"
+    datum_slice = ERASER_DATUM
 
     def begin(self, obs):
         self.plan_pick(obs)
@@ -51,9 +54,9 @@ class WipeDemonstrator(GraspingDemonstrator):
         dt = keys.POLICY_DT
         if self.phase == "approach" and not self._approach_planned:
             self._approach_planned = True
-            mark = s[6:8]
-            self.pad_yaw = float(s[3])
-            self.hand_yaw = tools.wrap_pi(-self.pad_yaw)       # the hand's yaw that squares the pad with X/Y
+            mark = s[MARK_XY]
+            self.pad_yaw = float(s[ERASER_YAW])
+            self.hand_yaw = gnp.wrap_pi(-self.pad_yaw)       # the hand's yaw that squares the pad with X/Y
             half_x = 0.5 * p["mark_size_m"][0] + STROKE_MARGIN_M - 0.5 * p["pad_size_m"][0]
             self.x_lo, self.x_hi = mark[0] - half_x, mark[0] + half_x
             self.y0 = float(mark[1])
@@ -77,7 +80,7 @@ class WipeDemonstrator(GraspingDemonstrator):
         if self.phase == "contact":
             if F[2] > CONTACT_N or self._steps > 60:
                 self.notes["contact_found"] = bool(F[2] > CONTACT_N)
-                self.notes["contact_datum_z_m"] = float(s[2])
+                self.notes["contact_datum_z_m"] = float(s[ERASER_DATUM][2])
                 self.set_phase("manipulate", pause=False)
                 self.wipe_force = p["wipe_force_n"] * self.force_scale
                 self.stroke = 0
@@ -120,9 +123,9 @@ class WipeDemonstrator(GraspingDemonstrator):
             self.step_to(pos=pos, force=force)
             return
         if self.stage == "between":
-            if s[8] >= DONE_FRACTION or self.stroke >= len(STROKE_DY_M):
+            if s[ERASED_FRACTION] >= DONE_FRACTION or self.stroke >= len(STROKE_DY_M):
                 self.notes["strokes"] = int(self.stroke)
-                self.notes["erased_at_release"] = float(s[8])
+                self.notes["erased_at_release"] = float(s[ERASED_FRACTION])
                 self.set_phase("release")
                 self.step_to(force=np.array([0.0, 0.0, force[2]]))
                 return

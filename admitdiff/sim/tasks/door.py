@@ -62,6 +62,13 @@ _RANDOMIZED = ("door_x_m", "door_y_m", "hinge_damping_nms", "hinge_frictionloss_
                "handle_height_error_m", "handle_stiffness_nm")
 
 
+# ---- object_state layout (OBJECT_STATE_DIM,): the door as a camera sees it (indices into it) ----------------
+HINGE_XY = slice(0, 2)   # m, world: the hinge line's x, y (door_frame's origin: front face, hinge side)
+HINGE_ANGLE = 2          # rad, the door about its hinge: 0 closed, + swings the free edge away (+x)
+HANDLE_ANGLE = 3         # rad, the lever about its stem: 0 at rest, + presses the free end down
+OBJECT_STATE_DIM = 4
+
+
 def check_params(cfg: TaskConfig, required: dict[str, str], randomized: tuple[str, ...]) -> dict[str, float]:
     """Validate a task's fixed params (all present, finite, > 0) and randomization names; return floats."""
     from admitdiff.sim.tasks.tools import check_task_params
@@ -102,7 +109,7 @@ class DoorTask(Task):
     """Press the lever handle down (20–30 N at the palm) to unlatch, then push the door open past 0.3 rad."""
 
     name = "door"
-    object_state_dim = 4  # hinge x (m), hinge y (m), hinge angle (rad), handle angle (rad)
+    object_state_dim = OBJECT_STATE_DIM   # layout: HINGE_XY, HINGE_ANGLE, HANDLE_ANGLE
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)
@@ -215,9 +222,11 @@ class DoorTask(Task):
             d.eq_active[self.latch] = 1
 
     def object_state(self, sim) -> np.ndarray:
-        d = sim.data
-        fp = sim.model.body_pos[self.frame_body]
-        return np.array([fp[0], fp[1], d.qpos[self.hinge_qadr], d.qpos[self.handle_qadr]])
+        s = np.empty(OBJECT_STATE_DIM)
+        s[HINGE_XY] = sim.model.body_pos[self.frame_body][:2]
+        s[HINGE_ANGLE] = sim.data.qpos[self.hinge_qadr]
+        s[HANDLE_ANGLE] = sim.data.qpos[self.handle_qadr]
+        return s
 
     # ------------------------------------------------------------------ predicates
     def hinge_angle(self, sim) -> float:

@@ -30,6 +30,7 @@ import math
 import mujoco
 import numpy as np
 
+from admitdiff import geometry_np as gnp
 from admitdiff.sim.tasks import tools
 from admitdiff.sim.tasks.base import Task, TaskConfig, register
 
@@ -57,6 +58,12 @@ SHAPES = ("line", "arc", "V", "L", "Z")
 KEY_POINTS = 7
 BREAK_FILTER_HZ = 5.0                  # Hz, low-pass on the tip force before the break test (a sustained force)
 INK_FILTER_HZ = 20.0                   # Hz, low-pass on the tip force before the ink band test
+# ---- object_state layout (OBJECT_STATE_DIM,): what a camera sees (indices into it) ---------------------------
+MARKER_DATUM = slice(0, 3)                    # m, world: the marker's grip datum (its body origin)
+TIP_POS = slice(3, 6)                         # m, world: the felt tip's end (see DrawTask.tip_position)
+PATH_KEY_XY = slice(6, 6 + 2 * KEY_POINTS)    # m, world: the path's KEY_POINTS key points, (x, y) pairs in order
+INKED_FRACTION = 6 + 2 * KEY_POINTS           # in [0, 1]: the share of the path's dots inked so far
+OBJECT_STATE_DIM = INKED_FRACTION + 1
 _DOT_RGBA = (0.55, 0.65, 0.92, 1.0)    # target dots, light blue (5 mm wide: a line even at 96 px)
 _INK_RGBA = (0.05, 0.1, 0.45, 1.0)     # inked
 
@@ -99,7 +106,7 @@ class DrawTask(Task):
     """Trace the target path with the marker: >= 80 % of the dots inked, the tip never pressed past its break force."""
 
     name = "draw"
-    object_state_dim = 3 + 3 + 2 * KEY_POINTS + 1
+    object_state_dim = OBJECT_STATE_DIM   # layout: MARKER_DATUM, TIP_POS, PATH_KEY_XY, INKED_FRACTION
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)
@@ -171,8 +178,8 @@ class DrawTask(Task):
         self.tip_force_filtered = 0.0
         self.tip_force_ink = 0.0
         dt = m.opt.timestep
-        self._alpha = tools.lowpass_alpha(BREAK_FILTER_HZ, dt)
-        self._alpha_ink = tools.lowpass_alpha(INK_FILTER_HZ, dt)
+        self._alpha = gnp.lowpass_alpha(BREAK_FILTER_HZ, dt)
+        self._alpha_ink = gnp.lowpass_alpha(INK_FILTER_HZ, dt)
         self.shape = SHAPES[0]
         self._band = (self.p["ink_force_min_n"], self.p["ink_force_max_n"])
         self._r2 = self.p["ink_radius_m"] ** 2
@@ -190,7 +197,7 @@ class DrawTask(Task):
         self.shape = SHAPES[min(int(math.floor(params["path_shape"])), len(SHAPES) - 1)]
         key = shape_key_points(self.shape, params["path_size_m"])
         yaw = params["path_yaw_rad"]
-        R2 = tools.rot_z(yaw)[:2, :2]
+        R2 = gnp.rot_z(yaw)[:2, :2]
         key_local = key @ R2.T                                                   # in the path body frame
         dots_local = resample_polyline(key_local, self.n_dots)
         off = np.array([params["path_dx_m"], params["path_dy_m"]])
@@ -255,10 +262,12 @@ class DrawTask(Task):
         return float(self.inked.mean())
 
     def object_state(self, sim) -> np.ndarray:
-        d = sim.data
-        e = d.xpos[self.marker_body]
-        tip = self.tip_position(sim)
-        return np.concatenate([e, tip, self.key_world.reshape(-1), [self.inked_fraction()]])
+        s = np.empty(OBJECT_STATE_DIM)
+        s[MARKER_DATUM] = sim.data.xpos[self.marker_body]
+        s[TIP_POS] = self.tip_position(sim)
+        s[PATH_KEY_XY] = self.key_world.reshape(-1)
+        s[INKED_FRACTION] = self.inked_fraction()
+        return s
 
     def success(self, sim) -> bool:
         return self.inked_fraction() >= self.p["inked_fraction"] and not self.broken

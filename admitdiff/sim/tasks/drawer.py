@@ -57,13 +57,18 @@ _RANDOMIZED = ("drawer_x_m", "drawer_y_m", "slide_frictionloss_n", "slide_dampin
 _DRAWER_BITS = dict(contype=2, conaffinity=1)
 _CABINET_BITS = dict(contype=0, conaffinity=1)
 
+# ---- object_state layout (OBJECT_STATE_DIM,): the drawer as a camera sees it (indices into it) --------------
+CLOSED_FRONT_XY = slice(0, 2)   # m, world: the closed drawer's front-face x and centre y (the cabinet's pose)
+OPENING = 2                     # m, along the slide: 0 closed, + toward the robot (-x)
+OBJECT_STATE_DIM = 3
+
 
 @register
 class DrawerTask(Task):
     """Hook index and middle fingers behind the bar handle and pull the drawer open to >= 80 % of its travel."""
 
     name = "drawer"
-    object_state_dim = 3  # closed front-face x (m), drawer centre y (m), opening (m)
+    object_state_dim = OBJECT_STATE_DIM   # layout: CLOSED_FRONT_XY, OPENING
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)
@@ -163,8 +168,10 @@ class DrawerTask(Task):
         return float(sim.data.qpos[self.slide_qadr])
 
     def object_state(self, sim) -> np.ndarray:
-        b = sim.model.body_pos[self.drawer_body]
-        return np.array([b[0], b[1], sim.data.qpos[self.slide_qadr]])
+        s = np.empty(OBJECT_STATE_DIM)
+        s[CLOSED_FRONT_XY] = sim.model.body_pos[self.drawer_body][:2]
+        s[OPENING] = sim.data.qpos[self.slide_qadr]
+        return s
 
     def success(self, sim) -> bool:
         return self.opening(sim) >= self.p["success_fraction"] * self._travel

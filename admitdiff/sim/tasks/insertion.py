@@ -35,6 +35,7 @@ from collections import deque
 import mujoco
 import numpy as np
 
+from admitdiff import geometry_np as gnp
 from admitdiff.sim.tasks import tools
 from admitdiff.sim.tasks.base import Task, TaskConfig, register
 
@@ -60,13 +61,22 @@ _JAM_EVERY = 25            # physics steps between jam checks (20 Hz)
 _JAM_PROGRESS_M = 0.0005   # depth gain that counts as progress
 JAM_FRACTION = 0.8         # of the jam window's samples above jam_force_n
 
+# ---- object_state layout (OBJECT_STATE_DIM,): what a camera sees (indices into it) ---------------------------
+PLUG_DATUM = slice(0, 3)   # m, world: the plug's grip datum (its body origin)
+PLUG_YAW = 3               # rad, about world z: heading of the plug body's x axis
+PRONG_TIP = slice(4, 7)    # m, world: the prong tip's centre (the plug tilts in the cage: not below the datum)
+MARK_XY = slice(7, 9)      # m, world: the MARKED hole centre x, y (the true hole is off it by a hidden offset)
+BOARD_YAW = 9              # rad, about world z: the socket board's heading
+INSERTION_DEPTH = 10       # m, prong tip below the board's top face; 0 when outside the hole
+OBJECT_STATE_DIM = 11
+
 
 @register
 class InsertionTask(Task):
     """Insert the plug's prong into the (mis-marked) hole to full depth without jamming it."""
 
     name = "insertion"
-    object_state_dim = 11
+    object_state_dim = OBJECT_STATE_DIM   # layout: PLUG_DATUM, PLUG_YAW, PRONG_TIP, MARK_XY, BOARD_YAW, INSERTION_DEPTH
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)
@@ -101,7 +111,7 @@ class InsertionTask(Task):
         for i in range(8):                      # an octagonal ring of tape, 3 mm wide
             a = i * math.pi / 4
             tape.add_geom(name=f"socket_tape_{i}", type=G.mjGEOM_BOX, size=[0.0015, r_t * math.tan(math.pi / 8), 0.0004],
-                          pos=[r_t * math.cos(a), r_t * math.sin(a), 0.0005], quat=list(tools.yaw_quat(a)),
+                          pos=[r_t * math.cos(a), r_t * math.sin(a), 0.0005], quat=list(gnp.yaw_quat(a)),
                           rgba=[0.15, 0.35, 0.95, 1.0], **tools.VISUAL)
         # the plug
         plug = spec.worldbody.add_body(name="plug", pos=[0.44, 0.2, p["dock_height_m"] + 2 * tools.COLLAR_HALF])
@@ -139,17 +149,17 @@ class InsertionTask(Task):
         params = self.cfg.sample(rng)
         m.body_pos[self.dock_body] = [params["plug_x_m"], params["plug_y_m"], p["dock_height_m"]]
         yaw_b = params["board_yaw_rad"]
-        Rb = tools.rot_z(yaw_b)
+        Rb = gnp.rot_z(yaw_b)
         off = np.array([params["hole_offset_x_m"], params["hole_offset_y_m"], 0.0])   # hidden, world
         hole = np.array([params["hole_x_m"], params["hole_y_m"], 0.0]) + off
         hole[2] = p["socket_height_m"] + params["socket_height_error_m"]                # hidden
         m.body_pos[self.socket_body] = hole
-        m.body_quat[self.socket_body] = tools.yaw_quat(yaw_b)
+        m.body_quat[self.socket_body] = gnp.yaw_quat(yaw_b)
         m.body_pos[self.tape_body] = Rb.T @ (-off)             # the tape marks the nominal position
         m.geom_friction[self.prong_geom, 0] = params["plug_friction"]                  # hidden
         tools.set_free_pose(m, d, self.plug_body,
                             [params["plug_x_m"], params["plug_y_m"], p["dock_height_m"] + 2 * tools.COLLAR_HALF],
-                            tools.yaw_quat(params["plug_yaw_rad"]))
+                            gnp.yaw_quat(params["plug_yaw_rad"]))
         self._reset_jam()
         mujoco.mj_forward(m, d)
         sim.robot.reset()
@@ -195,13 +205,15 @@ class InsertionTask(Task):
 
     def object_state(self, sim) -> np.ndarray:
         d, m = sim.data, sim.model
-        e = d.xpos[self.plug_body]
-        yaw = tools.yaw_of(d.xmat[self.plug_body].reshape(3, 3))
         hole, R = self.hole_frame(sim)
-        mark = hole + R @ m.body_pos[self.tape_body]
-        tip = self.prong_tip(sim)
-        return np.array([e[0], e[1], e[2], yaw, tip[0], tip[1], tip[2], mark[0], mark[1], tools.yaw_of(R),
-                         self.insertion_depth(sim)])
+        s = np.empty(OBJECT_STATE_DIM)
+        s[PLUG_DATUM] = d.xpos[self.plug_body]
+        s[PLUG_YAW] = gnp.yaw_of(d.xmat[self.plug_body].reshape(3, 3))
+        s[PRONG_TIP] = self.prong_tip(sim)
+        s[MARK_XY] = (hole + R @ m.body_pos[self.tape_body])[:2]
+        s[BOARD_YAW] = gnp.yaw_of(R)
+        s[INSERTION_DEPTH] = self.insertion_depth(sim)
+        return s
 
     def success(self, sim) -> bool:
         return self.insertion_depth(sim) >= self.p["prong_length_m"] - self.p["seat_tolerance_m"]

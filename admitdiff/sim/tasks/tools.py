@@ -41,17 +41,12 @@ import mujoco
 import numpy as np
 
 from admitdiff import keys
+from admitdiff.geometry_np import (  # noqa: F401  (re-exported: the tasks', demonstrators' and tests' tools.xxx)
+    lowpass_alpha, quat_mul, rot_z, wrap_pi, yaw_of, yaw_quat)
 from admitdiff.sim.tasks.base import TaskConfig
 
 G = mujoco.mjtGeom
 
-
-def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
-    """Factor a of the first-order low-pass y += a (x - y) sampled every ``dt_s`` s with a cut-off of
-    ``cutoff_hz`` Hz (time constant 1 / (2 pi f_c)): a = dt / (tau + dt). The task predicates judge a
-    filtered force with it, so one chattering contact sample cannot make or reset a success or failure."""
-    tau = 1.0 / (2.0 * math.pi * cutoff_hz)
-    return dt_s / (tau + dt_s)
 
 # ---- the grasp ---------------------------------------------------------------------------------------------
 # EE axes in world at hand yaw 0 (columns): x = (0, −1, 0) fingers, y = (0, 0, −1) index→ring, z = (1, 0, 0) palm.
@@ -88,22 +83,6 @@ GRIP_SOLREF = (0.01, 1.0)
 VISUAL = dict(contype=0, conaffinity=0, group=0)   # seen by the cameras, never in contact
 
 
-def yaw_quat(angle: float) -> np.ndarray:
-    """Rotation about world +z by ``angle`` rad, (w, x, y, z)."""
-    return np.array([math.cos(0.5 * angle), 0.0, 0.0, math.sin(0.5 * angle)])
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.zeros(4)
-    mujoco.mju_mulQuat(out, np.asarray(a, float), np.asarray(b, float))
-    return out
-
-
-def rot_z(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def grasp_quat(hand_yaw: float = 0.0) -> np.ndarray:
     """EE orientation (w, x, y, z) of the side grasp, yawed by ``hand_yaw`` rad about world z."""
     return quat_mul(yaw_quat(hand_yaw), GRASP_QUAT)
@@ -117,15 +96,6 @@ def datum_offset(hand_yaw: float = 0.0) -> np.ndarray:
 def grasp_ee_pos(datum_world: np.ndarray, hand_yaw: float = 0.0) -> np.ndarray:
     """EE position (m, world) that puts the cage on a tool whose grip datum is at ``datum_world``."""
     return np.asarray(datum_world, float) - datum_offset(hand_yaw)
-
-
-def yaw_of(R: np.ndarray) -> float:
-    """Heading (rad) of a frame's x axis projected on the world xy plane."""
-    return float(math.atan2(R[1, 0], R[0, 0]))
-
-
-def wrap_pi(a: float) -> float:
-    return float((a + math.pi) % (2 * math.pi) - math.pi)
 
 
 # ---- scene builders ----------------------------------------------------------------------------------------

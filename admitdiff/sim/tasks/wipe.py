@@ -30,6 +30,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from admitdiff import geometry_np as gnp
 from admitdiff.sim.tasks import tools
 from admitdiff.sim.tasks.base import Task, TaskConfig, register
 
@@ -51,13 +52,21 @@ _INK = (0.1, 0.15, 0.55, 1.0)   # blue marker ink
 ERASE_FILTER_HZ = 20.0          # Hz, low-pass on each quadrant's force before the erase test (the F/T sensor's)
 _BOARD_BITS = dict(contype=1, conaffinity=1)
 
+# ---- object_state layout (OBJECT_STATE_DIM,): what a camera sees (indices into it) ---------------------------
+ERASER_DATUM = slice(0, 3)   # m, world: the eraser's grip datum (its body origin)
+ERASER_YAW = 3               # rad, about world z: heading of the eraser body's x axis
+BOARD_XY = slice(4, 6)       # m, world: the whiteboard's centre x, y
+MARK_XY = slice(6, 8)        # m, world: the marked (inked) area's centre x, y
+ERASED_FRACTION = 8          # in [0, 1]: the share of the marked area's ink cells erased so far
+OBJECT_STATE_DIM = 9
+
 
 @register
 class WipeTask(Task):
     """Erase >= 90 % of the ink cells of the marked area with the eraser, pressing at least ``erase_force_n``."""
 
     name = "wipe"
-    object_state_dim = 9
+    object_state_dim = OBJECT_STATE_DIM   # layout: ERASER_DATUM, ERASER_YAW, BOARD_XY, MARK_XY, ERASED_FRACTION
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)
@@ -122,7 +131,7 @@ class WipeTask(Task):
         self._t0 = int(self.touch_adr[0])
         self._ink_rgba = np.array(_INK)
         self._thr = 0.25 * self.p["erase_force_n"]
-        self._alpha = tools.lowpass_alpha(ERASE_FILTER_HZ, m.opt.timestep)
+        self._alpha = gnp.lowpass_alpha(ERASE_FILTER_HZ, m.opt.timestep)
         self.quadrant_force_filtered = np.zeros(4)      # N, low-passed touch reading per pad quadrant
         self._half = 0.5 * np.array(self.p["pad_size_m"][:2])
         self.erased = np.zeros(self.n_cells, bool)
@@ -145,7 +154,7 @@ class WipeTask(Task):
                                                params["board_y_m"] + params["mark_dy_m"]]
         yaw = params["eraser_yaw_rad"]
         tools.set_free_pose(m, d, self.eraser_body, [params["eraser_x_m"], params["eraser_y_m"], p["pad_size_m"][2]],
-                            tools.yaw_quat(yaw))
+                            gnp.yaw_quat(yaw))
         mujoco.mj_forward(m, d)
         sim.robot.reset()
         return params
@@ -180,11 +189,14 @@ class WipeTask(Task):
 
     def object_state(self, sim) -> np.ndarray:
         d, m = sim.data, sim.model
-        e = d.xpos[self.eraser_body]
-        yaw = tools.yaw_of(d.xmat[self.eraser_body].reshape(3, 3))
         b = m.body_pos[self.board_body]
-        mk = b[:2] + m.body_pos[self.marks_body][:2]
-        return np.array([e[0], e[1], e[2], yaw, b[0], b[1], mk[0], mk[1], self.erased_fraction()])
+        s = np.empty(OBJECT_STATE_DIM)
+        s[ERASER_DATUM] = d.xpos[self.eraser_body]
+        s[ERASER_YAW] = gnp.yaw_of(d.xmat[self.eraser_body].reshape(3, 3))
+        s[BOARD_XY] = b[:2]
+        s[MARK_XY] = b[:2] + m.body_pos[self.marks_body][:2]
+        s[ERASED_FRACTION] = self.erased_fraction()
+        return s
 
     # ------------------------------------------------------------------ predicates
     def erased_fraction(self) -> float:
