@@ -4,7 +4,6 @@ Pure tensordict / torch / torchrl: nothing here imports MuJoCo or the simulator.
 the on-disk layout.
 """
 
-from admitdiff.data.convert import lowpass, lowpass_alpha, pose_rotvec_to_pos_rot6d, rotvec_to_rot6d
 from admitdiff.data.sampler import WindowDataset, collate_windows, replay_buffer, window_count
 from admitdiff.data.stats import compute_stats, load_stats, save_stats, slice_stats
 from admitdiff.data.store import EpisodeMeta, EpisodeStore, StoreCorruptError, validate_episode
@@ -13,5 +12,4 @@ __all__ = [
     "EpisodeStore", "EpisodeMeta", "StoreCorruptError", "validate_episode",
     "WindowDataset", "collate_windows", "window_count", "replay_buffer",
     "compute_stats", "load_stats", "save_stats", "slice_stats",
-    "lowpass", "lowpass_alpha", "pose_rotvec_to_pos_rot6d", "rotvec_to_rot6d",
 ]
