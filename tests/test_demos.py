@@ -7,6 +7,8 @@ import torch
 from admitdiff import keys
 from admitdiff.demos import (DEMO_GAINS, DEMO_PHASE, DEMO_POINT, TRACE_KEYS, TRACE_LIMITS, DemoNoise,
                              make_sim, run_episode)
+from admitdiff.sim.tasks import door as door_task
+from admitdiff.sim.tasks import drawer as drawer_task
 
 pytestmark = pytest.mark.mujoco
 
@@ -51,10 +53,10 @@ def test_door_demo_succeeds_pressing_20_to_30_newtons(door_rec):
     # the door resists the push: the environment pushes the hand back toward the robot (F_x < 0), a few N
     assert -8.0 < F[push, 0].mean() < -1.0
     # the handle was pressed past the unlatch angle before the door moved
-    obj = rec.steps[keys.OBJECT_STATE]                     # (T, 4): hinge x, y, hinge angle, handle angle
-    first_open = np.flatnonzero(obj[:, 2] > 0.01)[0]
-    assert obj[:first_open, 3].max() >= 0.25
-    assert rec.meta["info"]["final_object_state"][2] > 0.3
+    obj = rec.steps[keys.OBJECT_STATE]                     # (T, 4), door_task's layout
+    first_open = np.flatnonzero(obj[:, door_task.HINGE_ANGLE] > 0.01)[0]
+    assert obj[:first_open, door_task.HANDLE_ANGLE].max() >= 0.25
+    assert rec.meta["info"]["final_object_state"][door_task.HINGE_ANGLE] > 0.3
 
 
 def test_drawer_demo_pulls_with_a_steady_positive_reaction(drawer_rec):
@@ -70,7 +72,7 @@ def test_drawer_demo_pulls_with_a_steady_positive_reaction(drawer_rec):
     p = rec.meta["params"]
     v = -np.diff(rec.steps[keys.EE_POS][pull, 0]).mean() / keys.POLICY_DT   # hand speed, m/s
     assert Fx.mean() == pytest.approx(p["slide_frictionloss_n"] + p["slide_damping_ns_per_m"] * v, abs=0.5)
-    opening = rec.steps[keys.OBJECT_STATE][pull, 2]
+    opening = rec.steps[keys.OBJECT_STATE][pull, drawer_task.OPENING]
     assert np.all(np.diff(opening) > 0)                   # it moves toward the robot all along the pull
 
 

@@ -8,6 +8,11 @@ from scipy.optimize import brentq
 
 from admitdiff import keys
 from admitdiff.control.admittance import PAPER_GAINS, AdmittanceConfig
+from admitdiff.sim.tasks import door as door_task
+from admitdiff.sim.tasks import draw as draw_task
+from admitdiff.sim.tasks import drawer as drawer_task
+from admitdiff.sim.tasks import insertion as insertion_task
+from admitdiff.sim.tasks import wipe as wipe_task
 from admitdiff.sim.tasks.base import CONF_DIR, TaskConfig, TaskSim
 
 pytestmark = pytest.mark.mujoco
@@ -60,9 +65,29 @@ def test_reset_randomizes_by_seed_and_repeats(name, door, drawer):
 def test_object_state_holds_only_visible_quantities(door, drawer):
     p = door.reset(seed=3)
     W = door.task.p["door_width_m"]
-    np.testing.assert_allclose(door.object_state(), [p["door_x_m"], p["door_y_m"] + 0.5 * W, 0.0, 0.0], atol=1e-12)
+    s = door.object_state()
+    np.testing.assert_allclose(s[door_task.HINGE_XY], [p["door_x_m"], p["door_y_m"] + 0.5 * W], atol=1e-12)
+    assert s[door_task.HINGE_ANGLE] == 0.0 and s[door_task.HANDLE_ANGLE] == 0.0
     p = drawer.reset(seed=3)
-    np.testing.assert_allclose(drawer.object_state(), [p["drawer_x_m"], p["drawer_y_m"], 0.0], atol=1e-12)
+    s = drawer.object_state()
+    np.testing.assert_allclose(s[drawer_task.CLOSED_FRONT_XY], [p["drawer_x_m"], p["drawer_y_m"]], atol=1e-12)
+    assert s[drawer_task.OPENING] == 0.0
+
+
+_LAYOUTS = {door_task: ("HINGE_XY", "HINGE_ANGLE", "HANDLE_ANGLE"),
+            drawer_task: ("CLOSED_FRONT_XY", "OPENING"),
+            insertion_task: ("PLUG_DATUM", "PLUG_YAW", "PRONG_TIP", "MARK_XY", "BOARD_YAW", "INSERTION_DEPTH"),
+            wipe_task: ("ERASER_DATUM", "ERASER_YAW", "BOARD_XY", "MARK_XY", "ERASED_FRACTION"),
+            draw_task: ("MARKER_DATUM", "TIP_POS", "PATH_KEY_XY", "INKED_FRACTION")}
+
+
+@pytest.mark.parametrize("module", list(_LAYOUTS), ids=lambda m: m.__name__.rsplit(".", 1)[-1])
+def test_object_state_layout_names_every_entry_once(module):
+    """A task's named object_state slices/indices cover 0 .. OBJECT_STATE_DIM - 1, each entry exactly once."""
+    idx = np.arange(module.OBJECT_STATE_DIM)
+    covered = np.concatenate([np.atleast_1d(idx[getattr(module, n)]) for n in _LAYOUTS[module]])
+    np.testing.assert_array_equal(np.sort(covered), idx)
+    assert len(covered) == module.OBJECT_STATE_DIM
 
 
 def _apply(d, body, point, f):
@@ -192,7 +217,7 @@ def test_drawer_success_threshold(drawer):
         drawer.data.qpos[t.slide_qadr] = q
         mujoco.mj_forward(drawer.model, drawer.data)
         assert drawer.success() is ok
-        assert drawer.object_state()[2] == pytest.approx(q)
+        assert drawer.object_state()[drawer_task.OPENING] == pytest.approx(q)
 
 
 def test_no_task_geometry_touches_the_robot_at_reset(door, drawer):

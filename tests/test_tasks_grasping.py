@@ -14,7 +14,10 @@ import numpy as np
 import pytest
 import torch
 
+from admitdiff.sim.tasks import draw as draw_task
+from admitdiff.sim.tasks import insertion as insertion_task
 from admitdiff.sim.tasks import tools
+from admitdiff.sim.tasks import wipe as wipe_task
 from admitdiff.sim.tasks.base import TaskConfig, TaskSim
 from admitdiff.sim.tasks.draw import SHAPES, resample_polyline, shape_key_points
 
@@ -177,7 +180,7 @@ def test_wipe_erases_only_under_threshold_force(sims):
     assert not t.erased[outside].any(), "cells outside the pad's footprint were erased"
     assert np.all(m.geom_rgba[t.cell_geoms[t.erased], 3] == 0.0)    # erased cells are invisible
     assert np.all(m.geom_rgba[t.cell_geoms[~t.erased], 3] == 1.0)
-    np.testing.assert_allclose(sim.object_state()[8], t.erased.mean())
+    np.testing.assert_allclose(sim.object_state()[wipe_task.ERASED_FRACTION], t.erased.mean())
     sim.reset(seed=0)
     assert not t.erased.any() and np.all(m.geom_rgba[t.cell_geoms, 3] == 1.0)
 
@@ -249,11 +252,11 @@ def test_insertion_seats_when_aligned(sims):
     press(sim, t.plug_body, 8.0, 1.0, xy_world=hole[:2])
     assert t.insertion_depth(sim) >= t.p["prong_length_m"] - t.p["seat_tolerance_m"]
     assert sim.success() and t.failure(sim) is None
-    np.testing.assert_allclose(sim.object_state()[10], t.insertion_depth(sim))
+    np.testing.assert_allclose(sim.object_state()[insertion_task.INSERTION_DEPTH], t.insertion_depth(sim))
     # the tape marks the nominal hole: the visible mark is off the true hole by exactly the hidden offset
     pr = t.params
-    np.testing.assert_allclose(sim.object_state()[7:9], hole[:2] - [pr["hole_offset_x_m"], pr["hole_offset_y_m"]],
-                               atol=1e-12)
+    np.testing.assert_allclose(sim.object_state()[insertion_task.MARK_XY],
+                               hole[:2] - [pr["hole_offset_x_m"], pr["hole_offset_y_m"]], atol=1e-12)
 
 
 def test_insertion_jam_at_the_rim_is_a_failure(sims):
@@ -295,6 +298,9 @@ def _grasp_with_demonstrator(task: str, seed: int):
     raise AssertionError(f"{task}: the demonstrator never finished the pick")
 
 
+_DATUM = {"wipe": wipe_task.ERASER_DATUM, "insertion": insertion_task.PLUG_DATUM, "draw": draw_task.MARKER_DATUM}
+
+
 @pytest.mark.parametrize("task,force_n,lateral_n", [("wipe", 8.0, -3.6), ("insertion", 8.0, 1.0), ("draw", 3.0, 0.9)])
 def test_caged_tool_holds_under_nominal_force(robot_models, task, force_n, lateral_n):
     """Once grasped and lifted, the tool's pose relative to the palm drifts < 5 mm over 2 s of sim time while its
@@ -307,7 +313,8 @@ def test_caged_tool_holds_under_nominal_force(robot_models, task, force_n, later
     b = tool_body(sim)
     palm = tools.body_id(m, "palm")
     lifted = d.xpos[b][2]
-    start = sim.task.object_state(sim)[:3]
+    datum = _DATUM[task]
+    start = sim.task.object_state(sim)[datum]
     assert lifted > 0.08, f"{task}: tool not lifted (datum z {lifted:.3f} m)"
     r.set_ee_target(r.ee_pos().copy(), r.ee_quat().copy())            # hold the hand still
 
@@ -335,5 +342,5 @@ def test_caged_tool_holds_under_nominal_force(robot_models, task, force_n, later
     drift = np.linalg.norm(rel() - p0)
     d.xfrc_applied[b] = 0.0
     assert drift < 0.005, f"{task}: the tool drifted {drift * 1e3:.2f} mm in the hand under {force_n} N"
-    assert np.linalg.norm(sim.task.object_state(sim)[:3] - start) < 0.02
+    assert np.linalg.norm(sim.task.object_state(sim)[datum] - start) < 0.02
     sim.close()
