@@ -69,12 +69,12 @@ def _contact_force_on(m, d, bodies):
 def test_specs_and_one_chunk_in_each_mode(envs, task):
     env = envs[task]
     check_env_specs(env)
-    check_env_specs(TransformedEnv(env, ChunkExecution("admittance", action_horizon=2)))
+    check_env_specs(TransformedEnv(env, ChunkExecution(mode="admittance", action_horizon=2)))
     # admitdiff's world on robosuite is robosuite's world: parallel to the robot base frame (identity rotation)
     rb = env.sim.robot.rs_robot
     np.testing.assert_allclose(rb.composite_controller.get_controller_base_pose("right")[1], np.eye(3), atol=1e-12)
     for mode in ("admittance", "position"):
-        tenv = TransformedEnv(env, ChunkExecution(mode, action_horizon=2))
+        tenv = TransformedEnv(env, ChunkExecution(mode=mode, action_horizon=2))
         assert env.executor.mode == mode
         td = tenv.reset()
         hold = _hold(env, 2)
@@ -88,7 +88,7 @@ def test_specs_and_one_chunk_in_each_mode(envs, task):
         # holding the current pose: robosuite's OSC keeps the F/T site within 1 mm
         assert float((out[keys.TRACE_POS] - hold[0, :3]).norm(dim=-1).max()) < 1e-3
         assert not bool(out[keys.SUCCESS]) and not bool(out["done"])
-    env.executor.mode = "admittance"  # the env is shared by the module's tests
+    env.set_execution_mode("admittance")  # the env is shared by the module's tests
     t0 = env.sim.data.time
     env.sim.step(1)  # the adapter's physics step is ONE robosuite physics step
     assert env.sim.data.time - t0 == pytest.approx(keys.PHYSICS_DT, abs=1e-12)
@@ -244,9 +244,9 @@ def test_bad_input_fails_early(envs):
         env.step(td.set("action", bad))
     assert env.sim.robot.data.time == t0  # refused before any physics step
     with pytest.raises(ValueError, match="choices"):
-        make_robosuite_env("Lift")
+        make_robosuite_env("Lift", mode="admittance", action_horizon=2)
     with pytest.raises(ValueError, match="choices"):
-        RobosuiteEnv("Door", mode="impedance")
+        make_robosuite_env("Door", mode="impedance", action_horizon=2)
     cfg = RobosuiteConfig.load("Wipe")
     with pytest.raises(ValueError, match="workspace_low"):
         dataclasses.replace(cfg, workspace_low=(1.0, 0.0, 0.0), workspace_high=(0.0, 1.0, 1.0))

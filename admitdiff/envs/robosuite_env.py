@@ -10,8 +10,10 @@ Adapter (what ``Executor`` uses of our own ``TaskSim``)
                                          ``sim.step1(); robot.control(action, policy_step=True); sim.step2()``
                                          with an absolute OSC_POSE goal (``input_type="absolute"``,
                                          ``input_ref_frame="world"``) built from ``robot.target_pos/target_quat``.
-    ``RobosuiteSim.robot``               :class:`RobosuiteRobot`: ``ee_pos()``, ``ee_mat()``, ``fingers()``,
-                                         ``wrench()``, ``lo``/``hi``, ``finger_range``, settable targets.
+    ``RobosuiteSim.robot``               :class:`RobosuiteRobot`, the executor's robot contract
+                                         (``sim.contract.ExecutionRobot``): ``ee_pos()``, ``ee_mat()``,
+                                         ``fingers()``, ``wrench()``, ``workspace``, ``finger_range`` and
+                                         ``command(pos, quat, fingers)``.
 
     We drive robosuite's per-physics-step controller loop directly instead of ``env.step`` at
     ``control_freq=500``: ``env.step`` also refreshes every observable and runs the task's reward at every
@@ -85,7 +87,8 @@ from admitdiff import geometry as geo
 from admitdiff import keys
 from admitdiff.control.admittance import AdmittanceConfig
 from admitdiff.envs.base import ExecutionEnv
-from admitdiff.sim.executor import MODES, Executor
+from admitdiff.sim import kernels
+from admitdiff.sim.executor import Executor
 from admitdiff.sim.robot import WristFT
 
 ROBOSUITE_TASKS = ("Door", "Wipe")
@@ -199,19 +202,31 @@ def _controller_config(cfg: RobosuiteConfig) -> dict:
 
 
 class RobosuiteRobot:
-    """The ``sim.robot`` the Executor sees, over robosuite's UR5e. All readings in robosuite's world frame.
+    """The ``sim.robot`` the Executor sees, over robosuite's UR5e: implements ``sim.contract.ExecutionRobot``.
+    All readings in robosuite's world frame. robosuite's OSC tracks the commanded pose with no Cartesian speed
+    limit of its own (``max_speed_m_s`` = ``max_ang_speed_rad_s`` = inf)."""
 
-    Besides the public readings, the Executor's hot loop reads two arrays in place (as on our own robot):
-    ``data.site_xpos[site]`` (the EE position, updated by MuJoCo) and ``_wrench_filt`` (6,) (the filtered
-    wrench, updated in place after every physics step by :meth:`update_wrench_filter`).
-    """
+    max_speed_m_s = math.inf
+    max_ang_speed_rad_s = math.inf
 
     def __init__(self, env, cfg: RobosuiteConfig):
         self._env, self.cfg = env, cfg
         self.lo, self.hi = np.asarray(cfg.workspace_low, float), np.asarray(cfg.workspace_high, float)
         self.finger_range = np.tile([0.0, 1.0], (keys.FINGER_DIM, 1))  # closure fractions, see module docstring
-        self._wrench_filt = np.zeros(6)
+        # the command's targets and limits in one array (kernels.CommandState: the same compiled command as
+        # our own robot's); target_pos / target_quat / finger_target are views of it
+        self._state = st = kernels.CommandState(self.lo, self.hi, self.finger_range)
+        self.target_pos, self.target_quat, self.finger_target = st.target_pos, st.target_quat, st.finger_target
         self.bind()
+
+    @property
+    def workspace(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low (3,), high (3,)) m, robosuite's world frame: the commanded F/T-site position is clamped to it."""
+        return self.lo, self.hi
+
+    @property
+    def control_dt_s(self) -> float:
+        return float(self.model.opt.timestep)
 
     # ------------------------------------------------------------------ references (after every robosuite reset)
     def bind(self) -> None:
@@ -230,10 +245,8 @@ class RobosuiteRobot:
             if m.sensor_objid[sid] != self.site:
                 raise RuntimeError(f"robosuite sensor {g.important_sensors[key]!r} is not on {FT_SITE!r}")
             adr.append(slice(int(m.sensor_adr[sid]), int(m.sensor_adr[sid]) + 3))
-        # the same F/T conversion and filter as our own robot (admitdiff.sim.robot.WristFT); the filtered
-        # array persists across rebinds because the Executor holds it
+        # the same F/T conversion and filter as our own robot (admitdiff.sim.robot.WristFT), bound to this MjData
         self.ft = WristFT(m, d, self.site, adr[0].start, adr[1].start, self.cfg.ft_cutoff_hz)
-        self.ft.filt = self._wrench_filt
         self._weight = self.ft.weight
         # the robot base (OSC "base" reference), world frame: for the docs and tests, not used in control
         self.base_pos = np.asarray(rb.composite_controller.get_controller_base_pose(ARM)[0], float).copy()
@@ -251,9 +264,9 @@ class RobosuiteRobot:
         self._off_mat = R_ft.T @ d.site_xmat[self.grip_site].reshape(3, 3)
         self._rs_action = np.zeros(6 + self._dof)
         self._q, self._R, self._rv = np.zeros(4), np.zeros(9), np.zeros(3)
-        self.target_pos = self.ee_pos()
-        self.target_quat = geo.matrix_to_quat(torch.as_tensor(self.ee_mat())).numpy()
-        self.finger_target = self.fingers()
+        self.target_pos[:] = self.ee_pos()
+        self.target_quat[:] = geo.matrix_to_quat(torch.as_tensor(self.ee_mat())).numpy()
+        self.finger_target[:] = self.fingers()
         self.reset_filter()
 
     # ------------------------------------------------------------------ readings
@@ -300,10 +313,20 @@ class RobosuiteRobot:
         self.ft.reset()
 
     def update_wrench_filter(self, dt: float) -> None:
-        """Advance the low-pass by one physics step, in place (the Executor holds ``_wrench_filt``)."""
+        """Advance the low-pass by one physics step (``WristFT.update``)."""
         self.ft.update(dt)
 
     # ------------------------------------------------------------------ command
+    def command(self, pos: np.ndarray, quat: np.ndarray, fingers: np.ndarray) -> bool:
+        """The contract's one command: F/T-site target (pos (3,) m clamped to ``workspace``, quat (4,) w x y z,
+        robosuite's world frame) and 16 closure fractions clamped to [0, 1], used by the next physics step's
+        :meth:`robosuite_action`. Returns True if the workspace clamp acted; ValueError on NaN/inf or a zero
+        quaternion (nothing set)."""
+        code = kernels.set_command(pos, quat, fingers, self._state.buf)
+        if code < 0:
+            raise ValueError(f"robot command has NaN/inf or a zero quaternion: pos={np.asarray(pos).tolist()}, "
+                             f"quat={np.asarray(quat).tolist()}, fingers={np.asarray(fingers).tolist()}")
+        return bool(code)
     def robosuite_action(self) -> np.ndarray:
         """The robosuite action for the current targets: [grip-site pos (3) m | rotvec (3) rad, world frame |
         gripper (dof)], and robosuite's gripper state set to the commanded closure (see module docstring)."""
@@ -414,20 +437,18 @@ class RobosuiteSim:
 class RobosuiteEnv(ExecutionEnv):
     """robosuite ``Door`` / ``Wipe`` (UR5e), 10 Hz: one action point (28,) per step, 50 physics steps each."""
 
-    def __init__(self, task: str, mode: str = "admittance", *, seed: int | None = None, device: str = "cpu",
+    def __init__(self, task: str, *, seed: int | None = None, device: str = "cpu",
                  config: RobosuiteConfig | None = None, admittance_overrides: dict | None = None):
         super().__init__(device=device)
         if task not in ROBOSUITE_TASKS:
             raise ValueError(f"unknown robosuite task {task!r}; choices are {list(ROBOSUITE_TASKS)}")
-        if mode not in MODES:
-            raise ValueError(f"unknown execution mode {mode!r}; choices are {list(MODES)}")
         cfg = config if config is not None else RobosuiteConfig.load(task)
         if cfg.task != task:
             raise ValueError(f"config is for {cfg.task!r}, env asked for {task!r}")
-        self.task_name, self.mode, self.cfg = task, mode, cfg
+        self.task_name, self.cfg = task, cfg
         self.sim = RobosuiteSim(cfg, seed=seed)
         adm = AdmittanceConfig.from_dict(dict(cfg.admittance, **(admittance_overrides or {})))
-        self.executor = Executor(self.sim, adm, mode)
+        self.executor = Executor(self.sim, adm)  # the mode is ChunkExecution's
         self.max_steps = int(round(cfg.episode_seconds / keys.POLICY_DT))
         self._make_specs()
 
@@ -443,23 +464,24 @@ class RobosuiteEnv(ExecutionEnv):
         r = self.sim.robot
         return {GRIPPER_QPOS: torch.as_tensor(r.gripper_qpos())} if r._dof else {}
 
-    def _reset_world(self) -> None:
+    def _reset_world(self, seed: int | None) -> None:
+        if seed is not None:
+            self.sim.seed(seed)
         self.sim.reset()
 
     def _set_seed(self, seed: int | None) -> None:
         self.sim.seed(seed)
 
 
-def make_robosuite_env(task: str, mode: str = "admittance", chunk: bool = False, action_horizon: int = 8, **kw):
-    """robosuite ``task`` ("Door" / "Wipe", UR5e) as an admitdiff env; ``chunk=True`` wraps it in ChunkExecution.
+def make_robosuite_env(task: str, *, mode: str, action_horizon: int, **kw):
+    """robosuite ``task`` ("Door" / "Wipe", UR5e) on admitdiff's one execution path:
+    ``TransformedEnv(RobosuiteEnv(task), ChunkExecution(mode=mode, action_horizon=action_horizon))``.
 
     ``kw`` go to :class:`RobosuiteEnv` (seed, config, admittance_overrides, device).
     """
-    env = RobosuiteEnv(task, mode=mode, **kw)
-    if chunk:
-        from torchrl.envs import TransformedEnv
+    from torchrl.envs import TransformedEnv
 
-        from admitdiff.envs.transforms import ChunkExecution
+    from admitdiff.envs.transforms import ChunkExecution
 
-        env = TransformedEnv(env, ChunkExecution(mode=mode, action_horizon=action_horizon))
-    return env
+    transform = ChunkExecution(mode=mode, action_horizon=action_horizon)
+    return TransformedEnv(RobosuiteEnv(task, **kw), transform)

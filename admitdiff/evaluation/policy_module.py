@@ -13,8 +13,6 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from admitdiff import keys
-
 LATENCY = "policy_latency_s"   # (1,) s, wall time of the forward pass that predicted this chunk (whole batch)
 
 
@@ -27,8 +25,8 @@ class ChunkPolicy(TensorDictModuleBase):
         seed (int): seeds the sampler's noise (one generator for the whole evaluation).
         num_steps (int, optional): sampler steps for the teacher / DDPM (default: the config's).
 
-    Writes ``action`` (..., Ta, 28) float64, the points ``To - 1 .. To - 2 + Ta`` of the predicted chunk
-    (index To - 1 is the current step, as in Diffusion Policy), and ``policy_latency_s`` (..., 1).
+    Writes ``action`` (..., Ta, 28) float64, the executed points of the predicted chunk
+    (``AdmitDiffPolicy.executed_points``: indices To - 1 .. To - 2 + Ta), and ``policy_latency_s`` (..., 1).
 
     .. note:: Stateless: the observation window comes from the env's own stacked output, so no per-env
         queue has to be reset. It needs Ta >= To (the window lies inside the last chunk).
@@ -65,11 +63,7 @@ class ChunkPolicy(TensorDictModuleBase):
         t0 = time.perf_counter()
         chunk = self.policy.predict_chunk(window, self.generator, self.num_steps)   # (B, Tp, 28)
         latency = time.perf_counter() - t0
-        start = self.obs_horizon - 1
-        action = chunk[:, start:start + self.action_horizon].to(torch.float64).cpu()  # (B, Ta, 28)
-        if action.shape[1] != self.action_horizon or action.shape[-1] != keys.ACTION_DIM:
-            raise RuntimeError(f"predicted chunk {tuple(chunk.shape)} too short for To={self.obs_horizon}, "
-                               f"Ta={self.action_horizon}")
+        action = self.policy.executed_points(chunk).to(torch.float64).cpu()          # (B, Ta, 28)
         lat = torch.full((action.shape[0], 1), latency, dtype=torch.float64)
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])

@@ -116,7 +116,9 @@ def _collect(env, module: ChunkPolicy, n_envs: int, quota: int, max_chunks: int,
     from torchrl.collectors import Collector
     from tqdm import tqdm
 
-    collector = Collector(env, module, frames_per_batch=n_envs * 4, total_frames=-1)
+    # trust_policy: no probing forward pass; the module is stateless, so no InitTracker is needed
+    collector = Collector(env, module, frames_per_batch=n_envs * 4, total_frames=-1, trust_policy=True,
+                          auto_register_policy_transforms=False)
     batches: list[TensorDictBase] = []
     bar = tqdm(total=quota * n_envs, desc=desc, unit="ep", disable=not progress)
     done_prev = 0

@@ -240,6 +240,16 @@ class AdmitDiffPolicy(nn.Module):
             x = torch.cat([x, x.new_zeros(*x.shape[:-1], keys.ACTION_DIM - x.shape[-1])], dim=-1)
         return x
 
+    def executed_points(self, chunk: Tensor) -> Tensor:
+        """(B, Tp, 28) predicted chunk -> (B, Ta, 28) the points that are executed: indices To - 1 ..
+        To - 2 + Ta (index To - 1 is the current step, as in Diffusion Policy)."""
+        start = self.config.obs_horizon - 1
+        out = chunk[:, start:start + self.config.action_horizon]
+        if out.shape[1] != self.config.action_horizon:
+            raise ValueError(f"chunk of {chunk.shape[1]} points is too short for To={self.config.obs_horizon}, "
+                             f"Ta={self.config.action_horizon}")
+        return out
+
     def reset(self) -> None:
         self._obs_queue: deque[dict[str, Tensor]] = deque(maxlen=self.config.obs_horizon)
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.action_horizon)
@@ -274,10 +284,8 @@ class AdmitDiffPolicy(nn.Module):
             self._obs_queue.append(step)
         if not self._action_queue:
             window = {k: torch.stack([o[k] for o in self._obs_queue], dim=1) for k in spec}  # (B, To, ...)
-            chunk = self.predict_chunk(window, generator)                                      # (B, Tp, 28)
-            start = c.obs_horizon - 1
-            for i in range(start, start + c.action_horizon):
-                self._action_queue.append(chunk[:, i])
+            chunk = self.executed_points(self.predict_chunk(window, generator))                # (B, Ta, 28)
+            self._action_queue.extend(chunk.unbind(1))
         action = self._action_queue.popleft()                                                  # (B, 28)
         return action if batched else action[0]
 
