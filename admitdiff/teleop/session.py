@@ -29,9 +29,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
-from admitdiff import geometry as geo
+from admitdiff import geometry_np as gnp
 from admitdiff import keys
 from admitdiff.teleop.devices import (BUTTON_CALIBRATE, BUTTON_CLUTCH, BUTTON_QUIT, DeviceReading,
                                       TeleopDevice, grasp_preset)
@@ -76,7 +75,7 @@ class TeleopCommand:
     @property
     def ee_rot6d(self) -> np.ndarray:
         """(6,) rotation6d of the EE target (first two columns of R, keys convention)."""
-        return geo.quat_to_rotation6d(torch.as_tensor(self.ee_quat, dtype=torch.float64)).numpy()
+        return gnp.quat_to_rotation6d(np.asarray(self.ee_quat, dtype=np.float64))
 
     def action(self, force_d=None) -> np.ndarray:
         """(28,) action in the keys.ACTION_* layout; ``force_d`` (3,) N world (default 0)."""
