@@ -1,6 +1,7 @@
 """TensorDict keys, action/observation layouts, and the glossary of axis letters.
 
-One constant per key; code never spells a key or a slice by a bare string or number.
+One constant per key and per layout slice: code names keys and slices through these constants (the per-task
+``object_state`` layouts live with their tasks, ``sim/tasks/<task>.py``).
 
 Axis letters used in shape comments across the package
     B   batch (environments or training windows)

@@ -7,11 +7,11 @@ the sampler named by ``config.sampler``:
     student   CTM two-time network, one jump sigma_max -> sigma_min (1 evaluation), optionally chained
     ddpm      Diffusion Policy's DDPM, ``ddpm.num_inference_steps`` ancestral steps
 
-Inference API (the same facade in training and at deployment):
-    reset()                              clear the observation queue (To) and the action queue (Ta)
-    select_action(obs) -> (28,) | (B, 28)  single-step obs in, one action out; predicts a new chunk when
-                                           the Ta queued actions are used up
+Inference API (the same network in training, evaluation and deployment):
     predict_chunk(obs_window) -> (B, Tp, 28)  obs keys shaped (B, To, ...)
+    executed_points(chunk) -> (B, Ta, 28)     the points that run (what ChunkExecution executes)
+    reset(), select_action(obs) -> (28,) | (B, 28)  the step-wise facade: one observation in, one point out
+                                           (queues of To and Ta), for a caller without a chunk env
 
 Actions always come out in the 28-d layout of keys.py. The baselines predict D = 25 (no force): their
 chunks carry ZEROS in ``keys.ACTION_FORCE`` and ``predicts_force`` is False (position mode ignores F_d).
@@ -55,6 +55,29 @@ class DiffusionNet(nn.Module):
 
 
 class AdmitDiffPolicy(nn.Module):
+    """The policy facade: normalizer + observation encoder + noise network + the sampler of ``config``.
+
+    Args:
+        config (PolicyConfig or dict): the one config of the policy (``models.config``): method (admitdiff /
+            cp / dp), sampler (teacher / student / ddpm), horizons To / Tp / Ta, observation keys, network
+            sizes. An export's ``config.json`` holds it; the data windows and the executed chunk derive from it.
+
+    .. note:: Inference comes in two forms over the same network. ``predict_chunk(window)`` maps an
+        observation window (B, To, ...) to a chunk (B, Tp, 28) and ``executed_points`` keeps the Ta points
+        that run; ``evaluation.policy_module.ChunkPolicy`` wraps the two as the TensorDict module the
+        evaluation's collector drives through ``ChunkExecution``. ``select_action`` is the step-wise
+        facade (LeRobot style: one observation in, one point out, queues of To and Ta) for a caller that
+        has no chunk-executing env.
+
+    Examples:
+        >>> policy = AdmitDiffPolicy(PolicyConfig(method="admitdiff", sampler="student", task="drawer",
+        ...                                       cameras=(), object_state_dim=3))
+        >>> policy.set_stats(stats)                      # the store's normalizer stats
+        >>> window = {k: torch.zeros(1, 2, *shape) for k, shape in policy.config.obs_spec().items()}
+        >>> policy.executed_points(policy.predict_chunk(window)).shape
+        torch.Size([1, 8, 28])
+    """
+
     def __init__(self, config: PolicyConfig) -> None:
         super().__init__()
         if isinstance(config, Mapping):

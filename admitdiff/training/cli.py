@@ -1,10 +1,11 @@
-"""``admitdiff fit|validate|test -c conf/experiment/<task>/<method>.yaml``: LightningCLI over our modules.
+"""``admitdiff fit|validate|test -c conf/experiment/<task>_<method>.yaml``: LightningCLI over our modules.
 
     cli_main(["fit", "-c", "conf/experiment/insertion/admitdiff_teacher.yaml"])
     cli_main(["fit", "-c", ..., "--print_config"])
 
 The model is chosen by ``model.class_path`` (subclass mode): TeacherModule, StudentModule or DDPMModule;
-the data is always ``WindowDataModule``. Tracking defaults to wandb OFFLINE: ``WANDB_MODE`` is set to
+the data is always ``WindowDataModule``, whose obs keys and horizons are the policy's (``use_policy``: an experiment
+YAML names them once, in the model). Tracking defaults to wandb OFFLINE: ``WANDB_MODE`` is set to
 ``offline`` unless already set, so ``WANDB_MODE=online admitdiff fit ...`` switches a run online.
 
 A killed fit resumes with the same command plus ``--ckpt_path last``: it loads ``<run_dir>/checkpoints/last.ckpt``
@@ -48,7 +49,8 @@ class AdmitDiffCLI(LightningCLI):
 
     def parse_arguments(self, parser, args) -> None:
         """LightningCLI's parsing, then the data checks that need no class (``datamodule.check_data``): a missing
-        or force-blind demonstration store is refused here, before the seed, the trainer or a tracking run start."""
+        demonstration store (or a force-blind one for explicit ``data.obs_keys``) is refused here, before the seed,
+        the trainer or a tracking run start."""
         super().parse_arguments(parser, args)
         sub = self.config.get("subcommand")
         cfg = self.config.get(sub) if sub else self.config
@@ -78,6 +80,15 @@ class AdmitDiffCLI(LightningCLI):
                 init.save_dir = run_dir
             cls = _import(lg.class_path)
             _continue_tracking(cls, init, previous.get(_qualified(cls)))
+
+    def instantiate_trainer(self, **kwargs: Any):
+        """The data takes its obs keys and horizons from the instantiated policy (``WindowDataModule.use_policy``)
+        and a force-blind store is refused for a policy that observes the wrench: before the trainer exists and a
+        tracking run starts (Lightning creates it before the DataModule's ``setup``)."""
+        if isinstance(self.datamodule, WindowDataModule) and isinstance(self.model, PolicyModule):
+            self.datamodule.use_policy(self.model.policy_config)
+            check_data(self.datamodule.data_root, self.datamodule.obs_keys)
+        return super().instantiate_trainer(**kwargs)
 
     def before_fit(self) -> None:
         """Record the tracking run's identity for the next resume; say where this fit starts."""
