@@ -38,7 +38,6 @@ import mujoco
 import numpy as np
 import torch
 
-from admitdiff import geometry as geo
 from admitdiff import geometry_np as gnp
 from admitdiff import keys
 
@@ -152,7 +151,7 @@ class Demonstrator(ABC):
     def start(self, obs: dict[str, np.ndarray], point: np.ndarray) -> None:
         """Begin from ``point`` (28,), the point the executor currently holds."""
         self.pos = point[keys.ACTION_POS].copy()
-        self.quat = geo.rotation6d_to_quat(torch.as_tensor(point[keys.ACTION_ROT6D])).numpy()
+        self.quat = gnp.rotation6d_to_quat(np.asarray(point[keys.ACTION_ROT6D], dtype=np.float64))
         self.fingers = point[keys.ACTION_FINGERS].copy()
         self.force = point[keys.ACTION_FORCE].copy()
         self.begin(obs)
