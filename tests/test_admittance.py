@@ -7,14 +7,21 @@ import pytest
 import torch
 from scipy import signal
 
-from admitdiff import geometry as geo
 from admitdiff.control.admittance import (
-    INFO_KEYS, PAPER_GAINS, AdmittanceConfig, AdmittanceController, admittance_step, critical_damping,
-    damping_ratio, rollout, step_coefficients,
+    INFO_KEYS, AdmittanceConfig, admittance_step, critical_damping, damping_ratio, rollout, step_coefficients,
 )
 
 F64 = torch.float64
 DT = 0.002
+# The paper's gains (Sec. IV-B), per task: (M_d kg, B_d N s/m, K_d N/m), the same on every axis. Written here
+# from the paper, independently of conf/task/*.yaml (tests/test_tasks_door_drawer.py checks those).
+PAPER_GAINS = {
+    "insertion": (3.0, 270.0, 1540.0),
+    "door": (10.0, 900.0, 5000.0),
+    "drawer": (6.0, 550.0, 3000.0),
+    "wipe": (5.0, 300.0, 2000.0),
+    "draw": (3.0, 270.0, 1540.0),
+}
 
 
 def _cfg(m, b, k, **kw) -> AdmittanceConfig:
@@ -47,18 +54,34 @@ def test_steady_state_offset_paper_gains_1dof(task):
     assert float(v[0, -1].abs().max()) < 1e-8
 
 
-def test_steady_state_3dof_per_axis_gains_with_controller():
+def test_steady_state_3dof_per_axis_gains():
     m, b, k = (3.0, 6.0, 10.0), (270.0, 550.0, 900.0), (1540.0, 3000.0, 5000.0)
-    c = AdmittanceController(_cfg(m, b, k), batch_size=2)
-    p_d = torch.tensor([[0.4, 0.0, 0.3], [0.5, 0.1, 0.2]], dtype=F64)
-    c.reset(None, p_d)
+    T = 2500
+    p_d0 = torch.tensor([[0.4, 0.0, 0.3], [0.5, 0.1, 0.2]], dtype=F64)
     force = torch.tensor([[5.0, -8.0, 20.0], [-3.0, 0.0, 7.0]], dtype=F64)
     force_d = torch.tensor([[0.0, 2.0, 10.0], [1.0, 1.0, 1.0]], dtype=F64)
-    for _ in range(2500):
-        p_cmd, info = c.step(force, p_d, None, None, force_d)
+    ex = lambda x: x[:, None].expand(2, T, 3)  # noqa: E731
+    p, _, _, info = rollout(_cfg(m, b, k), p_d0, ex(p_d0), ex(force_d), ex(force))
     expected = (force - force_d) / torch.tensor(k, dtype=F64)
-    torch.testing.assert_close(p_cmd - p_d, expected, atol=1e-9, rtol=0)
+    torch.testing.assert_close(p[:, -1] - p_d0, expected, atol=1e-9, rtol=0)
     assert set(info) == set(INFO_KEYS) and not any(bool(x.any()) for x in info.values())
+
+
+def test_one_step_closed_form():
+    """One substep by hand (eq. 8-9, semi-implicit): v' = v + dt (a_d + (F - F_d - B (v - v_d) - K (p - p_d)) / M),
+    p' = p + dt v'."""
+    m, b, k = np.array([6.0, 3.0, 10.0]), np.array([550.0, 270.0, 900.0]), np.array([3000.0, 1540.0, 5000.0])
+    p, v = np.array([0.01, -0.02, 0.005]), np.array([0.03, 0.0, -0.01])
+    F, Fd = np.array([4.0, -2.0, 12.0]), np.array([0.0, 1.0, 10.0])
+    pd, vd, ad = np.array([0.0, -0.015, 0.0]), np.array([0.02, 0.01, 0.0]), np.array([0.1, 0.0, -0.2])
+    v_new = v + DT * (ad + (F - Fd - b * (v - vd) - k * (p - pd)) / m)
+    p_new = p + DT * v_new
+    T = lambda x: torch.tensor(x, dtype=F64).view(1, 3)  # noqa: E731
+    coef = step_coefficients(torch.tensor(m), torch.tensor(b), torch.tensor(k), DT)
+    pt, vt, *flags = admittance_step(T(p), T(v), T(F), T(Fd), T(pd), T(vd), T(ad), coef)
+    np.testing.assert_allclose(pt[0].numpy(), p_new, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(vt[0].numpy(), v_new, rtol=0, atol=1e-13)
+    assert flags == [None, None, None]
 
 
 def _lsim_reference(m, b, k, u, t, x0=(0.0, 0.0)):
@@ -178,25 +201,22 @@ def test_force_sign_against_a_table_spring():
 def test_force_limit_stops_motion_into_contact():
     m, b, k = PAPER_GAINS["door"]
     cfg = AdmittanceConfig(m, b, k, force_limit_n=30.0, max_deviation_m=None, max_speed_m_s=None)
-    c = AdmittanceController(cfg, batch_size=2)
-    p_d = torch.tensor([[0.5, 0.0, 0.2], [0.5, 0.0, 0.2]], dtype=F64)
-    c.reset(None, p_d)
+    T = 300
+    p0 = torch.tensor([[0.5, 0.0, 0.2], [0.5, 0.0, 0.2]], dtype=F64)
     # env 0: measured 40 N up (> limit) but asks for 80 N: the law would push DOWN, into the contact
     # env 1: same request with 20 N measured (< limit): it is allowed to push down
-    force = torch.tensor([[0.0, 0.0, 40.0], [0.0, 0.0, 20.0]], dtype=F64)
-    force_d = torch.tensor([[0.0, 0.0, 80.0], [0.0, 0.0, 80.0]], dtype=F64)
-    v_d = torch.tensor([[0.05, 0.0, 0.0], [0.05, 0.0, 0.0]], dtype=F64)  # tangential motion is kept
-    z, x = [float(c.p[0, 2])], [float(c.p[0, 0])]
-    for i in range(300):
-        p_cmd, info = c.step(force, p_d + v_d * DT * i, v_d, None, force_d)
-        z.append(float(p_cmd[0, 2]))
-        x.append(float(p_cmd[0, 0]))
-        assert info["force_limited"].tolist() == [True, False]
+    force = torch.tensor([[0.0, 0.0, 40.0], [0.0, 0.0, 20.0]], dtype=F64)[:, None].expand(2, T, 3)
+    force_d = torch.tensor([0.0, 0.0, 80.0], dtype=F64).expand(2, T, 3)
+    v_d = torch.tensor([0.05, 0.0, 0.0], dtype=F64).expand(2, T, 3)  # tangential motion is kept
+    p_d = p0[:, None] + v_d * DT * torch.arange(T, dtype=F64)[None, :, None]
+    p, _, _, info = rollout(cfg, p0, p_d, force_d, force, v_d)
+    assert bool(info["force_limited"][0].all()) and not bool(info["force_limited"][1].any())
+    z = torch.cat([p0[:1, 2], p[0, :, 2]]).numpy()
     assert np.all(np.diff(z) >= -1e-15)
     # it backs off at exactly (|F| - limit) / B = 10 N / 900 N s/m (the law alone would push down)
-    assert z[-1] - z[0] == pytest.approx(300 * DT * (40.0 - 30.0) / b, rel=1e-9)
-    assert x[-1] > x[0] + 0.01
-    assert float(c.p[1, 2]) < 0.2 - 0.005
+    assert z[-1] - z[0] == pytest.approx(T * DT * (40.0 - 30.0) / b, rel=1e-9)
+    assert float(p[0, -1, 0]) > 0.5 + 0.01
+    assert float(p[1, -1, 2]) < 0.2 - 0.005
 
 
 def test_force_limit_random_directions_never_increase_force():
@@ -248,27 +268,20 @@ def test_force_limit_holds_a_slanted_contact_at_the_limit():
 def test_speed_and_deviation_clamps():
     m, b, k = PAPER_GAINS["insertion"]
     cfg = AdmittanceConfig(m, b, k, max_deviation_m=0.01, max_speed_m_s=0.2, force_limit_n=None)
-    c = AdmittanceController(cfg, batch_size=1)
-    c.reset(None, torch.zeros(1, 3, dtype=F64))
     # p_d jumps by 10 cm: the command follows at most at 0.2 m/s
-    p_d = torch.tensor([[0.1, 0.0, 0.0]], dtype=F64)
-    prev = c.p.clone()
-    seen = set()
-    for _ in range(1500):
-        p_cmd, info = c.step(_zeros(1), p_d, None, None, _zeros(1))
-        assert float((p_cmd - prev).norm()) <= 0.2 * DT * (1 + 1e-12)
-        prev = p_cmd
-        seen |= {k for k, x in info.items() if bool(x.any())}
-    assert {"speed_clamped", "deviation_clamped"} <= seen
-    assert float(p_cmd[0, 0]) == pytest.approx(0.1, abs=1e-6)
+    T = 1500
+    p_d = _const(1, T, [0.1, 0.0, 0.0])
+    p, _, _, info = rollout(cfg, _zeros(1), p_d, _zeros(1, T), _zeros(1, T))
+    steps = torch.diff(torch.cat([_zeros(1)[:, None], p], 1), dim=1).norm(dim=-1)
+    assert float(steps.max()) <= 0.2 * DT * (1 + 1e-12)
+    assert bool(info["speed_clamped"].any()) and bool(info["deviation_clamped"].any())
+    assert float(p[0, -1, 0]) == pytest.approx(0.1, abs=1e-6)
     # a large constant force without contact: the compliant offset saturates at max_deviation (norm)
-    c.reset(None, torch.zeros(1, 3, dtype=F64))
-    f = torch.tensor([[300.0, 300.0, 0.0]], dtype=F64)  # (F / K) = 0.27 m >> 1 cm
-    for _ in range(500):
-        p_cmd, info = c.step(f, _zeros(1), None, None, _zeros(1))
-    assert float(p_cmd.norm()) == pytest.approx(0.01, rel=1e-9)
-    assert bool(info["deviation_clamped"][0])
-    torch.testing.assert_close(p_cmd[0, 0], p_cmd[0, 1])  # norm clamp keeps the direction
+    f = _const(1, 500, [300.0, 300.0, 0.0])  # (F / K) = 0.27 m >> 1 cm
+    p, _, _, info = rollout(cfg, _zeros(1), _zeros(1, 500), _zeros(1, 500), f)
+    assert float(p[0, -1].norm()) == pytest.approx(0.01, rel=1e-9)
+    assert bool(info["deviation_clamped"][0, -1])
+    torch.testing.assert_close(p[0, -1, 0], p[0, -1, 1])  # norm clamp keeps the direction
 
 
 # ---- differentiability ---------------------------------------------------------------------------------------
@@ -329,9 +342,9 @@ def test_gradcheck_through_active_deviation_clamp():
     assert torch.autograd.gradcheck(f, (p, force))
 
 
-# ---- controller API -------------------------------------------------------------------------------------------
+# ---- rollout API ----------------------------------------------------------------------------------------------
 
-def test_controller_matches_rollout_and_skip_path_is_exact():
+def test_stepping_matches_rollout_and_skip_path_is_exact():
     gen = torch.Generator().manual_seed(3)
     B, T = 4, 200
     cfg = AdmittanceConfig(*PAPER_GAINS["door"], max_deviation_m=0.004, max_speed_m_s=0.3, force_limit_n=40.0)
@@ -340,51 +353,28 @@ def test_controller_matches_rollout_and_skip_path_is_exact():
     p_d = torch.randn(B, T, 3, generator=gen, dtype=F64).cumsum(1) * 1e-3
     p_r, v_r, _, info_r = rollout(cfg, p_d[:, 0], p_d, force_d, force)
     assert all(bool(x.any()) for x in info_r.values())  # every limit acts somewhere in this run
-    c = AdmittanceController(cfg, B)
-    c.reset(None, p_d[:, 0])
-    c_noskip = AdmittanceController(cfg, B)
-    c_noskip._skip = False
-    c_noskip.reset(None, p_d[:, 0])
+    g = lambda x: torch.tensor(x, dtype=F64)  # noqa: E731
+    coef = step_coefficients(g(cfg.mass), g(cfg.damping), g(cfg.stiffness), cfg.dt, cfg.max_deviation_m,
+                             cfg.max_speed_m_s, cfg.force_limit_n)
+    state = {skip: (p_d[:, 0], _zeros(B)) for skip in (False, True)}
+    no = torch.zeros(B, dtype=torch.bool)
     for i in range(T):
-        p_cmd, info = c.step(force[:, i], p_d[:, i], None, None, force_d[:, i])
-        p2, info2 = c_noskip.step(force[:, i], p_d[:, i], None, None, force_d[:, i])
-        assert torch.equal(p_cmd, p_r[:, i]) and torch.equal(p2, p_cmd)
-        for key in INFO_KEYS:
-            assert torch.equal(info[key], info_r[key][:, i]) and torch.equal(info2[key], info[key])
+        for skip in (False, True):
+            p, v, *fl = admittance_step(*state[skip], force[:, i], force_d[:, i], p_d[:, i], _zeros(B), None,
+                                        coef, skip_inactive=skip)
+            state[skip] = (p, v)
+            assert torch.equal(p, p_r[:, i]) and torch.equal(v, v_r[:, i])
+            for key, flag in zip(INFO_KEYS, fl):
+                assert torch.equal(no if flag is None else flag, info_r[key][:, i])
 
 
-def test_per_env_gains_and_masked_reset():
-    cfg = _cfg(*PAPER_GAINS["drawer"])
-    c = AdmittanceController(cfg, batch_size=3)
+def test_per_env_gains():
+    m, b, _ = PAPER_GAINS["drawer"]
     k = torch.tensor([[2000.0] * 3, [3000.0] * 3, [5000.0] * 3], dtype=F64)
-    c.set_gains(stiffness=k)
-    c.reset(None, torch.zeros(3, 3, dtype=F64))
-    f = torch.tensor([[10.0, 0, 0]] * 3, dtype=F64)
-    for _ in range(4000):
-        p, _ = c.step(f, _zeros(3), None, None, _zeros(3))
-    torch.testing.assert_close(p[:, 0], 10.0 / k[:, 0], atol=1e-9, rtol=0)
-    before = c.p.clone()
-    c.reset(torch.tensor([False, True, False]), torch.full((3, 3), 0.7, dtype=F64))
-    torch.testing.assert_close(c.p[[0, 2]], before[[0, 2]])
-    torch.testing.assert_close(c.p[1], torch.full((3,), 0.7, dtype=F64))
-    assert torch.all(c.v[1] == 0)
-
-
-def test_nan_and_shape_errors_leave_state_unchanged():
-    c = AdmittanceController(AdmittanceConfig(*PAPER_GAINS["wipe"]), batch_size=2)
-    c.reset(None, torch.ones(2, 3, dtype=F64))
-    bad = _zeros(2)
-    bad[1, 2] = float("nan")
-    for kwargs, name in ((dict(force=bad), "force"), (dict(p_d=bad), "p_d"), (dict(force_d=bad), "force_d")):
-        args = dict(force=_zeros(2), p_d=torch.ones(2, 3, dtype=F64), v_d=None, a_d=None, force_d=_zeros(2))
-        args.update(kwargs)
-        with pytest.raises(ValueError, match=name):
-            c.step(**args)
-        torch.testing.assert_close(c.p, torch.ones(2, 3, dtype=F64))
-    with pytest.raises(ValueError, match=r"p_d must be a tensor of shape \(2, 3\)"):
-        c.step(_zeros(2), torch.zeros(3, 3, dtype=F64), None, None, _zeros(2))
-    with pytest.raises(ValueError, match="mass must be > 0"):
-        c.set_gains(mass=torch.tensor([1.0, 0.0, 1.0]))
+    T = 4000
+    f = _const(3, T, [10.0, 0, 0])
+    p, _, _, _ = rollout(_cfg(m, b, 3000.0), _zeros(3), _zeros(3, T), _zeros(3, T), f, stiffness=k)
+    torch.testing.assert_close(p[:, -1, 0], 10.0 / k[:, 0], atol=1e-9, rtol=0)
 
 
 def test_config_validation_names_the_field():
@@ -402,8 +392,6 @@ def test_config_validation_names_the_field():
         AdmittanceConfig(6, 550, 3000, force_limit_n=-5)
     with pytest.raises(ValueError, match="AdmittanceConfig.mass must be finite"):
         AdmittanceConfig(float("nan"), 550, 3000)
-    with pytest.raises(ValueError, match="rot_inertia, rot_damping and rot_stiffness must be all set"):
-        AdmittanceConfig(6, 550, 3000, rot_inertia=0.1)
     with pytest.raises(ValueError, match=r"unknown keys \['stifness'\]"):
         AdmittanceConfig.from_dict({"mass": 6, "damping": 550, "stifness": 3000})
     with pytest.raises(ValueError, match=r"missing required keys \['stiffness'\]"):
@@ -411,25 +399,6 @@ def test_config_validation_names_the_field():
     cfg = AdmittanceConfig.from_dict({"mass": [6, 6, 3], "damping": 550, "stiffness": 3000, "force_limit_n": None})
     assert cfg.mass == (6.0, 6.0, 3.0) and cfg.force_limit_n is None
     assert AdmittanceConfig.from_dict(cfg.to_dict()) == cfg
-    assert AdmittanceConfig.for_task("door").stiffness == (5000.0,) * 3
-
-
-def test_rotational_channel_steady_state_and_sign():
-    """I w' + B_r w + K_r e_R = tau: a torque about z rotates the command by tau / K_r about +z."""
-    cfg = AdmittanceConfig(*PAPER_GAINS["insertion"], rot_inertia=0.05, rot_damping=2.0, rot_stiffness=20.0,
-                           max_rot_speed_rad_s=None)  # critically damped, w_n = 20 rad/s
-    c = AdmittanceController(cfg, batch_size=2)
-    q_d = geo.rotvec_to_quat(torch.tensor([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]], dtype=F64))
-    c.reset(None, _zeros(2), q0=q_d)
-    tau = torch.tensor([[0.0, 0.0, 2.0], [0.5, 0.5, -1.0]], dtype=F64)
-    for _ in range(1000):
-        q_cmd, info = c.step_rotation(tau, q_d)
-    err = geo.quat_error(q_cmd, q_d)  # rotvec of R R_d^T, world frame
-    torch.testing.assert_close(err, tau / 20.0, atol=1e-6, rtol=0)
-    assert not bool(info["rot_speed_clamped"].any())
-    off = AdmittanceController(AdmittanceConfig(*PAPER_GAINS["insertion"]), batch_size=1)
-    with pytest.raises(ValueError, match="rotational channel is off"):
-        off.step_rotation(tau[:1], q_d[:1])
 
 
 def test_interpolated_velocity_feedforward_removes_lag():
@@ -467,7 +436,7 @@ def test_interpolated_velocity_feedforward_removes_lag():
 
 @pytest.mark.gpu
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-def test_controller_on_cuda_matches_cpu():
+def test_rollout_on_cuda_matches_cpu():
     gen = torch.Generator().manual_seed(5)
     B, T = 8, 100
     cfg = AdmittanceConfig(*PAPER_GAINS["door"], max_deviation_m=0.004, force_limit_n=40.0)
@@ -475,11 +444,7 @@ def test_controller_on_cuda_matches_cpu():
     p_d = torch.randn(B, T, 3, generator=gen, dtype=F64).cumsum(1) * 1e-3
     out = {}
     for dev in ("cpu", "cuda"):
-        c = AdmittanceController(cfg, B, device=dev)
-        c.reset(None, p_d[:, 0].to(dev))
-        for i in range(T):
-            zero = torch.zeros(B, 3, dtype=F64, device=dev)
-            p, info = c.step(force[:, i].to(dev), p_d[:, i].to(dev), None, None, zero)
+        p, *_ = rollout(cfg, p_d[:, 0].to(dev), p_d.to(dev), torch.zeros_like(p_d).to(dev), force.to(dev))
         out[dev] = p.cpu()
     torch.testing.assert_close(out["cuda"], out["cpu"], atol=1e-12, rtol=0)
 

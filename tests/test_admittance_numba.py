@@ -43,3 +43,31 @@ def test_non_finite_is_reported():
     ok = anb.step(p, v, np.array([np.nan, 0, 0]), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), cf, cd, cs,
                   0.002, anb.limits(None, None, None), np.zeros(3, np.int64))
     assert not ok
+
+
+@pytest.mark.parametrize("case", ["ordinary", "opposite_hemisphere", "degenerate"])
+def test_segment_interpolation_matches_torch_reference(case):
+    """The compiled two-knot interpolation (the executor's) against control.interpolate (the reference)."""
+    from admitdiff import keys
+    from admitdiff.control.interpolate import Chunk, interpolate
+
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(0, 0.3, keys.ACTION_DIM), rng.normal(0, 0.3, keys.ACTION_DIM)
+    if case == "opposite_hemisphere":  # a rotation of ~170 deg between the knots: the short arc
+        a[keys.ACTION_ROT6D] = [1, 0, 0, 0, 1, 0]
+        b[keys.ACTION_ROT6D] = [np.cos(2.97), np.sin(2.97), 0, -np.sin(2.97), np.cos(2.97), 0]
+    if case == "degenerate":  # zero first column, parallel columns: the fallback rotation
+        a[keys.ACTION_ROT6D] = [0, 0, 0, 0, 1, 0]
+        b[keys.ACTION_ROT6D] = [0, 0, 2.0, 0, 0, 1.0]
+    n, dt = keys.SUBSTEPS, keys.PHYSICS_DT
+    t = np.arange(1, n + 1) * dt
+    ref = interpolate(Chunk.from_action(torch.tensor(np.stack([a, b]))[None], 0.0, n * dt), torch.tensor(t))
+    sl = [np.array([s.start, s.stop]) for s in (keys.ACTION_POS, keys.ACTION_ROT6D, keys.ACTION_FINGERS,
+                                                 keys.ACTION_FORCE)]
+    pos, vel, quat, fing, force = np.empty((n, 3)), np.empty(3), np.empty((n, 4)), np.empty((n, 16)), np.empty((n, 3))
+    anb.segment(a, b, t, n * dt, *sl, pos, vel, quat, fing, force)
+    for mine, theirs in ((pos, ref.pos), (quat, ref.quat), (fing, ref.fingers), (force, ref.force)):
+        np.testing.assert_allclose(mine, theirs[0].numpy(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.broadcast_to(vel, (n, 3)), ref.vel[0].numpy(), rtol=0, atol=1e-12)
+    # and against the definition: the end of the segment is the new point (position; rotation up to sign)
+    np.testing.assert_allclose(pos[-1], b[keys.ACTION_POS], atol=1e-12)

@@ -13,6 +13,11 @@ from admitdiff.control.admittance import AdmittanceConfig
 from admitdiff.sim.executor import Executor
 from admitdiff.sim.scene import HOME_EE_POS, HOME_EE_QUAT, SceneConfig
 from admitdiff.sim.simulator import RobotSim
+from admitdiff.sim.tasks.base import TaskConfig
+
+
+def _drawer_gains(**overrides) -> AdmittanceConfig:
+    return AdmittanceConfig.from_dict(dict(TaskConfig.load("drawer").admittance, **overrides))
 
 pytestmark = pytest.mark.mujoco
 
@@ -60,7 +65,7 @@ def _press(sim, plate, z_touch, mode, raise_m, steps=50, gains=PROBE):
     m.body_pos[body][2] = z0 + raise_m
     try:
         sim.reset_home()
-        ex = Executor(sim, AdmittanceConfig.for_task("drawer", **gains), mode)
+        ex = Executor(sim, _drawer_gains(**gains), mode)
         point = ex.current_point()
         forces = []
         for k in range(steps):
@@ -84,7 +89,7 @@ def test_admittance_settles_on_desired_force(probe):
 def test_steady_state_obeys_the_admittance_law_with_paper_gains(probe):
     """With the paper's drawer gains the steady state is p - p_d = (F - F_d) / K (eq. 7 at rest)."""
     sim, plate, z_touch = probe
-    gains = AdmittanceConfig.for_task("drawer")
+    gains = _drawer_gains()
     f = _press(sim, plate, z_touch, "admittance", 0.0, gains={})
     tr = _press.last
     lhs = tr.pos_cmd[-1, 2] - tr.pos_desired[-1, 2]
@@ -105,7 +110,7 @@ def test_admittance_yields_to_raised_surface_position_control_does_not(probe):
 def test_nan_and_bad_points_refused_before_physics(probe):
     sim, _, _ = probe
     sim.reset_home()
-    ex = Executor(sim, AdmittanceConfig.for_task("drawer"), "admittance")
+    ex = Executor(sim, _drawer_gains(), "admittance")
     t0 = sim.data.time
     bad = ex.current_point()
     bad[0] = np.nan
@@ -114,5 +119,5 @@ def test_nan_and_bad_points_refused_before_physics(probe):
     with pytest.raises(ValueError, match="28"):
         ex.execute(np.zeros(27))
     with pytest.raises(ValueError, match="choices"):
-        Executor(sim, AdmittanceConfig.for_task("drawer"), "impedance")
+        Executor(sim, _drawer_gains(), "impedance")
     assert sim.data.time == t0

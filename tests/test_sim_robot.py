@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from admitdiff.sim.robot import TargetError, UnreachableTargetError, quat_error
+from admitdiff.sim.robot import TargetError, UnreachableTargetError
 from admitdiff.sim.scene import HOME_EE_POS, HOME_EE_QUAT, SceneConfig, SceneError, build_model
 from admitdiff.sim.simulator import RobotSim
 
@@ -104,7 +104,10 @@ def test_ik_tracks_reachable_pose(sim):
     r.set_ee_target(tgt, qt)
     sim.step(500)  # 1 s of sim time
     assert np.linalg.norm(r.ee_pos() - tgt) < 2e-3
-    assert np.rad2deg(np.linalg.norm(quat_error(qt, r.ee_quat()))) < 1.0
+    # orientation error by scipy (independent of the robot's kernels); quaternions are w-first
+    q = r.ee_quat()
+    err = Rotation.from_quat([qt[1], qt[2], qt[3], qt[0]]) * Rotation.from_quat([q[1], q[2], q[3], q[0]]).inv()
+    assert np.rad2deg(err.magnitude()) < 1.0
 
 
 def test_unreachable_and_bad_targets_are_refused(sim):

@@ -1,18 +1,21 @@
-"""Benchmark the 500 Hz control path (chunk interpolation + admittance step) on CPU; prints JSON.
+"""Benchmark the 500 Hz control path on CPU; prints JSON.
 
-Rates are env-steps per second (one env-step = one 2 ms control substep of one environment), measured in one
-run with torch threads = 1, for 1 env and a batch of 64:
-    interpolate    Chunk.from_action + interpolate of 50 substep times, once per 0.1 s policy step
-    controller     AdmittanceController.step, limits configured but inactive (the usual case) and active
-                   (every env clamped, the worst case)
-    control_path   one policy step: interpolate + 50 controller steps
-    numba_step     the compiled single-env step the sim loop uses (control.admittance_numba)
-    env            the full TorchRL env step through ChunkExecution (admittance mode) on a task scene,
-                   as physics steps/s, against raw mj_step of the same scene in the same run
+Measured in ONE run, torch threads = 1:
+    env            per task (all five by default): the full TorchRL env step through ChunkExecution in
+                   admittance mode (a chunk of 8 hold points = 400 physics steps) as physics steps/s, raw
+                   ``mj_step`` of the same scene and state (a copy of its MjData) as steps/s, and their ratio
+                   (the issue's target: >= 0.7). The two are timed alternately, so a busy machine slows both.
+    executor       per task: ``Executor.execute`` alone (no env layer), physics steps/s and its ratio to raw:
+                   what the env layer costs is the difference
+    torch_reference  the batched torch reference of the law (``control.admittance.admittance_step``) and of
+                   the interpolation (``control.interpolate``) for 1 and 64 envs, env-steps/s (one env-step =
+                   one 2 ms substep of one env): what gain tuning pays, and why the sim loop uses the twins
+    numba_step     the compiled single-env law step the sim loop uses (``control.admittance_numba.step``)
 Each figure is the best of ``--repeats`` timed loops, by wall clock ("wall") and by this process's CPU time
-("cpu", robust to other jobs time-slicing a shared machine); "load_avg_1min" says how busy the machine was.
+("cpu", robust to other jobs time-slicing a shared machine; the ratios use it); "load_avg_1min" says how busy
+the machine was.
 
-    python tools/bench_control.py [--repeats 5] [--seconds 0.5] [--dtype float64] [--task drawer]
+    python tools/bench_control.py [--repeats 7] [--tasks drawer door ...] [--seconds 0.3]
 """
 
 from __future__ import annotations
@@ -24,97 +27,60 @@ import platform
 import time
 from typing import Callable
 
+import numpy as np
 import torch
 
-from admitdiff.control.admittance import AdmittanceConfig, AdmittanceController
-from admitdiff.control.interpolate import Chunk, interpolate, query_times
+from admitdiff import keys
 from admitdiff.keys import ACTION_DIM, ACTION_POS, ACTION_ROT6D, PHYSICS_DT, POLICY_DT, SUBSTEPS
+
+CHUNK = 8  # points per env step in the env benchmark
+
+
+def _timed(fn: Callable[[], None]) -> tuple[float, float]:
+    """(wall s, this process's CPU s) of one call."""
+    t, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - t, time.process_time() - c
 
 
 def _best_rate(fn: Callable[[], None], work_per_call: int, seconds: float, repeats: int) -> dict[str, float]:
-    """Best (max) units of work per second over ``repeats`` loops of about ``seconds`` each, by wall clock and
-    by this process's CPU time (the latter is robust to other jobs time-slicing a shared machine)."""
+    """Best (max) units of work per second over ``repeats`` loops of about ``seconds`` each."""
     t0 = time.perf_counter()
     n_cal = 0
     while time.perf_counter() - t0 < 0.05 or n_cal < 3:  # warm-up + calibration
         fn()
         n_cal += 1
-    per_call = (time.perf_counter() - t0) / n_cal
-    n = max(3, int(seconds / per_call))
+    n = max(3, int(seconds / ((time.perf_counter() - t0) / n_cal)))
     best_wall = best_cpu = 0.0
     for _ in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        for _ in range(n):
-            fn()
-        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        wall, cpu = _timed(lambda: [fn() for _ in range(n)])
         best_wall = max(best_wall, n * work_per_call / wall)
         best_cpu = max(best_cpu, n * work_per_call / max(cpu, 1e-9))
     return {"wall": round(best_wall), "cpu": round(best_cpu)}
 
 
-def _bench_batch(B: int, dtype: torch.dtype, seconds: float, repeats: int) -> dict[str, dict[str, float]]:
+def _bench_torch_reference(B: int, seconds: float, repeats: int) -> dict[str, dict[str, float]]:
+    from admitdiff.control.admittance import admittance_step, step_coefficients
+    from admitdiff.control.interpolate import Chunk, interpolate, query_times
+
+    dtype = torch.float64
     gen = torch.Generator().manual_seed(0)
-    N = 8
-    # a chunk that stays within ~1 cm of a hold point (so repeating it every policy step makes no jumps of p_d)
-    action = torch.randn(B, N, ACTION_DIM, generator=gen, dtype=dtype) * 0.1
+    action = torch.randn(B, CHUNK, ACTION_DIM, generator=gen, dtype=dtype) * 0.1
     action[..., ACTION_POS] = 0.4 + 0.003 * action[..., ACTION_POS]
     action[..., ACTION_ROT6D] = torch.tensor([1.0, 0, 0, 0, 1, 0], dtype=dtype) + 0.05 * action[..., ACTION_ROT6D]
-    t0 = torch.zeros(B, dtype=dtype)
-    tq = query_times(t0, SUBSTEPS, PHYSICS_DT, dtype=dtype)  # (B, 50)
-
-    def interp() -> None:
-        interpolate(Chunk.from_action(action, t0, POLICY_DT), tq)
-
-    out: dict[str, dict[str, float]] = {"interpolate": _best_rate(interp, B * SUBSTEPS, seconds, repeats)}
-
-    des = interpolate(Chunk.from_action(action, t0, POLICY_DT), tq)
-    zeros = torch.zeros(B, 3, dtype=dtype)
-    for mode in ("controller_limits_inactive", "controller_limits_active"):
-        active = mode.endswith("_active")
-        ctrl = AdmittanceController(AdmittanceConfig.for_task("drawer"), B, dtype=dtype)
-        ctrl.reset(None, des.pos[:, 0])
-        # active: 200 N (> 60 N limit), 10 cm from p_d (> 5 cm) and moving at 2 m/s (> 0.5 m/s); the state is
-        # put back before every step (two attribute writes) so that all three limits act in every step
-        force = torch.randn(B, 3, generator=gen, dtype=dtype) * (5.0 if not active else 0.0)
-        if active:
-            force[:, 2] = 200.0
-        p_d = des.pos[:, 0]
-        p_far, v_fast = p_d + 0.1, torch.full((B, 3), -2.0, dtype=dtype)
-
-        def step() -> None:
-            if active:
-                ctrl.p, ctrl.v = p_far, v_fast
-            ctrl.step(force, p_d, zeros, None, des.force[:, 0])
-
-        out[mode] = _best_rate(step, B, seconds, repeats)
-        step()
-        _, info = ctrl.step(force, p_d, zeros, None, des.force[:, 0]) if not active else (None, None)
-        if active:
-            ctrl.p, ctrl.v = p_far, v_fast
-            _, info = ctrl.step(force, p_d, zeros, None, des.force[:, 0])
-        ok = all(bool(x.all()) for x in info.values()) if active else not any(bool(x.any()) for x in info.values())
-        if not ok:
-            raise RuntimeError(f"benchmark scenario {mode} did not produce the intended limit state: {info}")
-
-    ctrl = AdmittanceController(AdmittanceConfig.for_task("drawer"), B, dtype=dtype)
-    ctrl.reset(None, des.pos[:, 0])
-    force = torch.randn(B, 3, generator=gen, dtype=dtype) * 5.0
-
-    def policy_step() -> None:
-        d = interpolate(Chunk.from_action(action, t0, POLICY_DT), tq)
-        pos, vel, fd = d.pos.unbind(1), d.vel.unbind(1), d.force.unbind(1)
-        for k in range(SUBSTEPS):
-            ctrl.step(force, pos[k], vel[k], None, fd[k])  # d.acc is zero: None skips one op
-
-    out["control_path"] = _best_rate(policy_step, B * SUBSTEPS, seconds, repeats)
-    _, info = ctrl.step(force, des.pos[:, 0], des.vel[:, 0], None, des.force[:, 0])
-    out["control_path_limits_acted"] = {k: bool(v.any()) for k, v in info.items()}  # type: ignore[assignment]
+    tq = query_times(torch.zeros(B, dtype=dtype), SUBSTEPS, PHYSICS_DT, dtype=dtype)  # (B, 50)
+    out = {"interpolate": _best_rate(lambda: interpolate(Chunk.from_action(action, 0.0, POLICY_DT), tq),
+                                     B * SUBSTEPS, seconds, repeats)}
+    g = lambda x: torch.full((3,), x, dtype=dtype)  # noqa: E731  (drawer gains and limits)
+    coef = step_coefficients(g(6.0), g(550.0), g(3000.0), PHYSICS_DT, 0.03, 0.3, 30.0)
+    p, v, zeros = torch.zeros(B, 3, dtype=dtype), torch.zeros(B, 3, dtype=dtype), torch.zeros(B, 3, dtype=dtype)
+    force = torch.randn(B, 3, generator=gen, dtype=dtype)  # inside every limit: the usual case
+    out["admittance_step"] = _best_rate(lambda: admittance_step(p, v, force, zeros, zeros, zeros, None, coef,
+                                                                skip_inactive=True), B, seconds, repeats)
     return out
 
 
 def _bench_numba(seconds: float, repeats: int) -> dict[str, float]:
-    import numpy as np
-
     from admitdiff.control import admittance_numba as anb
 
     cf, cd, cs = anb.coefficients([6.0] * 3, [550.0] * 3, [3000.0] * 3, PHYSICS_DT)
@@ -130,44 +96,74 @@ def _bench_numba(seconds: float, repeats: int) -> dict[str, float]:
     return _best_rate(run, 1000, seconds, repeats)
 
 
-def _bench_env(task: str, repeats: int) -> dict[str, float]:
-    """Full env step (ChunkExecution, 8 points = 400 physics steps) vs raw mj_step, physics steps/s."""
+def _raw_steps(model, data, n: int) -> Callable[[], None]:
+    """``n`` bare mj_step calls on a copy of ``data`` (the same scene and state, the original untouched)."""
+    import mujoco
+
+    d = mujoco.MjData(model)
+
+    def run() -> None:
+        mujoco.mj_copyData(d, model, data)
+        for _ in range(n):
+            mujoco.mj_step(model, d)
+
+    return run
+
+
+def _alternate(fns: dict[str, Callable[[], None]], repeats: int) -> dict[str, tuple[float, float]]:
+    """Best (wall, cpu) seconds of each function, timed in turn ``repeats`` times (a busy spell hits all)."""
+    best = {k: (np.inf, np.inf) for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            w, c = _timed(fn)
+            best[k] = (min(best[k][0], w), min(best[k][1], c))
+    return best
+
+
+def _bench_task(task: str, repeats: int) -> dict[str, float]:
+    """Env step through ChunkExecution, Executor.execute alone and raw mj_step, physics steps/s, alternated."""
     from admitdiff.envs import make_env
 
-    env = make_env(task, low_dim=True, chunk=True, action_horizon=8, seed=0)
+    env = make_env(task, mode="admittance", action_horizon=CHUNK, low_dim=True, seed=0)
     td = env.reset()
     base = env.base_env
-    hold = torch.as_tensor(base.executor.current_point()).expand(8, ACTION_DIM).clone()
+    ex, sim = base.executor, base.sim
+    hold = torch.as_tensor(ex.current_point()).expand(CHUNK, ACTION_DIM).clone()
     td["action"] = hold
     env.step(td)  # warm-up (numba compile, allocations)
-    env_rate, raw_rate = 0.0, 0.0
-    for _ in range(repeats):
-        t = time.perf_counter()
-        env.step(td)
-        env_rate = max(env_rate, 8 * SUBSTEPS / (time.perf_counter() - t))
-        raw_rate = max(raw_rate, base.sim.raw_step_rate(8 * SUBSTEPS))
+    point = ex.current_point()
+    n = CHUNK * SUBSTEPS
+    best = _alternate({"env": lambda: env.step(td), "executor": lambda: [ex.execute(point) for _ in range(CHUNK)],
+                       "raw": _raw_steps(sim.model, sim.data, n)}, repeats)
     env.close()
-    return {"env_physics_steps_per_s": round(env_rate, 1), "mj_step_per_s": round(raw_rate, 1),
-            "ratio": round(env_rate / raw_rate, 3)}
+    rate = {k: (n / w, n / c) for k, (w, c) in best.items()}
+    out = {f"{k}_physics_steps_per_s": {"wall": round(r[0]), "cpu": round(r[1])} for k, r in rate.items()}
+    out["ratio_env_to_raw"] = round(rate["env"][1] / rate["raw"][1], 3)
+    out["ratio_executor_to_raw"] = round(rate["executor"][1] / rate["raw"][1], 3)
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--seconds", type=float, default=0.5, help="duration of each timed loop")
-    ap.add_argument("--dtype", choices=("float32", "float64"), default="float64")
-    ap.add_argument("--task", default="drawer", help="task scene for the full env step")
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--seconds", type=float, default=0.3, help="duration of each timed loop (micro benchmarks)")
+    ap.add_argument("--tasks", nargs="+", default=list(keys.TASKS), choices=keys.TASKS)
+    ap.add_argument("--no-micro", action="store_true", help="only the per-task env benchmark")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    dtype = getattr(torch, args.dtype)
-    with torch.inference_mode():
-        results = {f"envs_{B}": _bench_batch(B, dtype, args.seconds, args.repeats) for B in (1, 64)}
-    results["numba_step_1_env"] = _bench_numba(args.seconds, args.repeats)
-    results[f"env_{args.task}"] = _bench_env(args.task, args.repeats)
+    results: dict[str, object] = {}
+    if not args.no_micro:
+        with torch.inference_mode():
+            results["torch_reference"] = {f"envs_{B}": _bench_torch_reference(B, args.seconds, args.repeats)
+                                          for B in (1, 64)}
+        results["numba_step_1_env"] = _bench_numba(args.seconds, args.repeats)
+    results["env"] = {task: _bench_task(task, args.repeats) for task in args.tasks}
+    ratios = [r["ratio_env_to_raw"] for r in results["env"].values()]  # type: ignore[union-attr]
     print(json.dumps({
-        "unit": "env-steps/s (one env-step = one 2 ms control substep of one env)",
+        "unit": "physics steps/s (env); env-steps/s (one env-step = one 2 ms substep of one env) otherwise",
         "results": results,
-        "torch": torch.__version__, "threads": torch.get_num_threads(), "dtype": args.dtype,
+        "min_ratio_env_to_raw": min(ratios),
+        "torch": torch.__version__, "threads": torch.get_num_threads(),
         "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
         "load_avg_1min": os.getloadavg()[0],
     }, indent=2))

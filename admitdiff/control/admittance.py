@@ -40,14 +40,13 @@ zero gradient) where a limit does not act. On CPU the controller also reads the 
 |p_dot| and |F| once per step (one host sync) and skips the arithmetic of every limit that no env reaches,
 which changes neither the result nor the gradient (tests check both paths agree bit for bit).
 
-Speed (tools/bench_controller.py): eager torch with pre-multiplied coefficients (dt/M, dt B/M, dt K/M), 0-dim
+Speed (tools/bench_control.py, ``torch_reference``): eager torch with pre-multiplied coefficients (dt/M, dt B/M, dt K/M), 0-dim
 tensor constants and row sums as matmuls is the fastest formulation measured here; torch.jit.script was
 ~10 % faster on the bare arithmetic but cannot beat the skip of inactive limits and is deprecated, and
 torch.compile was slower per call (guard overhead on (64, 3) tensors) after a ~50 s compile.
 
-Optional rotational channel (``AdmittanceConfig.rot_*``, off by default), same structure on SO(3):
-    I_r (w_dot - w_dot_d) + B_r (w - w_d) + K_r e_R = tau - tau_d,   e_R = rotvec(R R_d^T) (world frame)
-with the torque BY the environment ON the hand at the F/T site, world frame; R <- exp(w dt) R.
+The per-task gains and limits are in ``conf/task/<task>.yaml`` (``TaskConfig.admittance_config()``). The
+single-env sim loop runs the compiled twin of this law (``control.admittance_numba``, checked against it).
 """
 
 from __future__ import annotations
@@ -59,24 +58,12 @@ from typing import Callable, Mapping, NamedTuple, Optional, Sequence
 import torch
 from torch import Tensor
 
-from admitdiff import geometry as geo
-from admitdiff.keys import PHYSICS_DT, TASKS
+from admitdiff.keys import PHYSICS_DT
 
 __all__ = [
-    "AdmittanceConfig", "AdmittanceController", "PAPER_GAINS", "admittance_step", "rollout",
-    "damping_ratio", "critical_damping", "INFO_KEYS", "rotation_step", "StepCoefficients", "step_coefficients",
-    "NonFiniteError",
+    "AdmittanceConfig", "admittance_step", "rollout", "damping_ratio", "critical_damping", "INFO_KEYS",
+    "StepCoefficients", "step_coefficients", "NonFiniteError",
 ]
-
-# Paper Sec. IV-B, per task: (M_d kg, B_d N s/m, K_d N/m), same value on every axis.
-PAPER_GAINS: dict[str, tuple[float, float, float]] = {
-    "insertion": (3.0, 270.0, 1540.0),
-    "door": (10.0, 900.0, 5000.0),
-    "drawer": (6.0, 550.0, 3000.0),
-    "wipe": (5.0, 300.0, 2000.0),
-    "draw": (3.0, 270.0, 1540.0),
-}
-assert set(PAPER_GAINS) == set(TASKS), "PAPER_GAINS must cover keys.TASKS"
 
 INFO_KEYS = ("deviation_clamped", "speed_clamped", "force_limited")
 
@@ -103,9 +90,7 @@ class AdmittanceConfig:
     """Gains and limits of eq. 7. Per-axis (x, y, z) world-frame gains; a scalar means the same on all axes.
 
     mass kg (> 0), damping N s/m (>= 0), stiffness N/m (>= 0), dt s (> 0);
-    max_deviation_m m, max_speed_m_s m/s, force_limit_n N (> 0 or None = off);
-    rot_inertia kg m^2 (> 0), rot_damping N m s/rad, rot_stiffness N m/rad (>= 0): all three set -> the
-    rotational channel is on; max_rot_speed_rad_s rad/s (> 0 or None).
+    max_deviation_m m, max_speed_m_s m/s, force_limit_n N (> 0 or None = off).
     """
 
     mass: GainLike
@@ -115,10 +100,6 @@ class AdmittanceConfig:
     max_deviation_m: float | None = 0.05
     max_speed_m_s: float | None = 0.5
     force_limit_n: float | None = 60.0
-    rot_inertia: GainLike | None = None
-    rot_damping: GainLike | None = None
-    rot_stiffness: GainLike | None = None
-    max_rot_speed_rad_s: float | None = 2.0
 
     def __post_init__(self) -> None:
         self.mass = _axis3(self.mass, "mass")
@@ -132,29 +113,12 @@ class AdmittanceConfig:
         if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"AdmittanceConfig.dt must be > 0 s, got {self.dt!r}")
         self.dt = float(self.dt)
-        for name in ("max_deviation_m", "max_speed_m_s", "force_limit_n", "max_rot_speed_rad_s"):
+        for name in ("max_deviation_m", "max_speed_m_s", "force_limit_n"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"AdmittanceConfig.{name} must be > 0 or None (off), got {v!r}")
             if v is not None:
                 setattr(self, name, float(v))
-        rot = [self.rot_inertia, self.rot_damping, self.rot_stiffness]
-        if any(r is not None for r in rot) and not all(r is not None for r in rot):
-            raise ValueError("AdmittanceConfig.rot_inertia, rot_damping and rot_stiffness must be all set "
-                             f"(rotational channel on) or all None (off), got {rot}")
-        if self.rot_enabled:
-            self.rot_inertia = _axis3(self.rot_inertia, "rot_inertia")  # type: ignore[arg-type]
-            self.rot_damping = _axis3(self.rot_damping, "rot_damping")  # type: ignore[arg-type]
-            self.rot_stiffness = _axis3(self.rot_stiffness, "rot_stiffness")  # type: ignore[arg-type]
-            if min(self.rot_inertia) <= 0:
-                raise ValueError(f"AdmittanceConfig.rot_inertia must be > 0, got {list(self.rot_inertia)}")
-            for name in ("rot_damping", "rot_stiffness"):
-                if min(getattr(self, name)) < 0:
-                    raise ValueError(f"AdmittanceConfig.{name} must be >= 0, got {list(getattr(self, name))}")
-
-    @property
-    def rot_enabled(self) -> bool:
-        return self.rot_inertia is not None
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> "AdmittanceConfig":
@@ -173,14 +137,6 @@ class AdmittanceConfig:
     def to_dict(self) -> dict[str, object]:
         """Plain, YAML-serialisable mapping (tuples -> lists)."""
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def for_task(cls, task: str, **overrides: object) -> "AdmittanceConfig":
-        """The paper's gains for ``task`` (keys.TASKS), with optional overrides of any field."""
-        if task not in PAPER_GAINS:
-            raise ValueError(f"unknown task {task!r}; expected one of {sorted(PAPER_GAINS)}")
-        m, b, k = PAPER_GAINS[task]
-        return cls(**{"mass": m, "damping": b, "stiffness": k, **overrides})  # type: ignore[arg-type]
 
 
 def critical_damping(mass: Tensor | float, stiffness: Tensor | float) -> Tensor:
@@ -381,176 +337,3 @@ def rollout(
             flags[key].append(no if flag is None else flag)
     info = {key: torch.stack(val, dim=1) for key, val in flags.items()}
     return torch.stack(ps, 1), torch.stack(vs, 1), torch.stack(fs, 1), info
-
-
-# ---- stateful controller (the 500 Hz inner loop) -------------------------------------------------------
-
-class AdmittanceController:
-    """Per-env admittance state ``p`` (commanded point, m, world) and ``p_dot`` (m/s), stepped at 1/dt.
-
-    Float64 by default: at 500 Hz a slow motion moves ``p`` by ~1e-6 m per step, which float32 (resolution
-    ~6e-8 m at 1 m) would round noticeably. Gains start from ``config`` ((3,), shared by all envs) and can be
-    set per env with :meth:`set_gains`. The hot path (:meth:`step`) is ~15 torch ops when no limit acts:
-    constants are pre-built 0-dim tensors (a Python float costs ~1.3 us per torch op) and one host read
-    serves both the limit skip and the NaN/inf check (``check_inputs``; off only if the caller validates).
-    Returned tensors are fresh each step (never written later); the info flags may be a shared all-False
-    tensor: treat them as read-only.
-    """
-
-    def __init__(self, config: AdmittanceConfig, batch_size: int, *, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str = "cpu", check_inputs: bool = True) -> None:
-        if not isinstance(config, AdmittanceConfig):
-            raise ValueError(f"config must be an AdmittanceConfig, got {type(config).__name__}")
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        self.config = config
-        self.batch_size = batch_size
-        self.check_inputs = check_inputs
-        self._kw = {"dtype": dtype, "device": torch.device(device)}
-        t = lambda x: None if x is None else torch.tensor(x, **self._kw)  # noqa: E731
-        self._dt = t(config.dt)
-        # CPU: skip the arithmetic of limits no env reaches (host syncs are cheap there, not on a GPU)
-        self._skip = self._kw["device"].type == "cpu"
-        self._shape = (batch_size, 3)
-        self._zeros = torch.zeros(self._shape, **self._kw)
-        self._false = torch.zeros(batch_size, dtype=torch.bool, device=self._kw["device"])
-        self.set_gains(config.mass, config.damping, config.stiffness)
-        self.p = torch.zeros(self._shape, **self._kw)
-        self.v = torch.zeros(self._shape, **self._kw)
-        if config.rot_enabled:
-            self._rot_inv_inertia = 1.0 / t(config.rot_inertia)
-            self._rot_damping = t(config.rot_damping)
-            self._rot_stiffness = t(config.rot_stiffness)
-            self._max_rot_speed = t(config.max_rot_speed_rad_s)
-            self.q = torch.zeros(batch_size, 4, **self._kw)
-            self.q[:, 0] = 1.0
-            self.w = torch.zeros(self._shape, **self._kw)
-
-    # -- configuration / state ---------------------------------------------------------------------------
-    def set_gains(self, mass: Tensor | GainLike | None = None, damping: Tensor | GainLike | None = None,
-                  stiffness: Tensor | GainLike | None = None) -> None:
-        """Replace gains: each (3,) for all envs or (B, 3) per env; None keeps the current value."""
-        for name, value in (("mass", mass), ("damping", damping), ("stiffness", stiffness)):
-            if value is None:
-                continue
-            g = torch.as_tensor(value, **self._kw)
-            if g.dim() == 0:
-                g = g.expand(3)
-            if tuple(g.shape) not in ((3,), self._shape):
-                raise ValueError(f"{name} must have shape (3,) or {self._shape}, got {tuple(g.shape)}")
-            if not bool(torch.isfinite(g).all()):
-                raise ValueError(f"{name} must be finite, got {g.tolist()}")
-            if name == "mass" and bool((g <= 0).any()):
-                raise ValueError(f"mass must be > 0 kg, got {g.tolist()}")
-            if name != "mass" and bool((g < 0).any()):
-                raise ValueError(f"{name} must be >= 0, got {g.tolist()}")
-            setattr(self, "_" + name, g.clone())
-        cfg = self.config
-        self._coef = step_coefficients(self._mass, self._damping, self._stiffness, cfg.dt, cfg.max_deviation_m,
-                                       cfg.max_speed_m_s, cfg.force_limit_n)
-
-    @property
-    def gains(self) -> tuple[Tensor, Tensor, Tensor]:
-        """(mass kg, damping N s/m, stiffness N/m), each (3,) or (B, 3)."""
-        return self._mass, self._damping, self._stiffness
-
-    def _check(self, x: Tensor, name: str, shape: tuple[int, ...]) -> None:
-        if not isinstance(x, Tensor) or tuple(x.shape) != shape:
-            got = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
-            raise ValueError(f"{name} must be a tensor of shape {shape}, got {got}")
-
-    def reset(self, mask: Tensor | None, p0: Tensor, v0: Tensor | None = None, q0: Tensor | None = None) -> None:
-        """Restart the envs in ``mask`` ((B,) bool; None = all) at ``p0`` (B, 3) m (the current EE position)
-        with velocity ``v0`` (default 0) and, with the rotational channel, at orientation ``q0`` (B, 4) with
-        zero angular velocity. Rows of p0 / v0 / q0 outside the mask are ignored."""
-        self._check(p0, "p0", self._shape)
-        if not bool(torch.isfinite(p0).all()):
-            raise ValueError("p0 contains NaN/inf")
-        v0 = self._zeros if v0 is None else v0
-        self._check(v0, "v0", self._shape)
-        if mask is None:
-            mask = torch.ones(self.batch_size, dtype=torch.bool, device=self._kw["device"])
-        if not isinstance(mask, Tensor) or mask.dtype != torch.bool or tuple(mask.shape) != (self.batch_size,):
-            raise ValueError(f"mask must be a bool tensor of shape ({self.batch_size},)")
-        m = mask.unsqueeze(-1)
-        self.p = torch.where(m, p0.to(**self._kw), self.p)
-        self.v = torch.where(m, v0.to(**self._kw), self.v)
-        if self.config.rot_enabled:
-            if q0 is None:
-                raise ValueError("q0 (B, 4) is required to reset the rotational channel")
-            self._check(q0, "q0", (self.batch_size, 4))
-            self.q = torch.where(m, geo.quat_normalize(q0.to(**self._kw)), self.q)
-            self.w = torch.where(m, self._zeros, self.w)
-
-    # -- the 500 Hz step -----------------------------------------------------------------------------------
-    def step(self, force: Tensor, p_d: Tensor, v_d: Tensor | None, a_d: Tensor | None,
-             force_d: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        """Advance one substep. All (B, 3), world frame: measured F (N, FORCE SIGN), p_d (m), v_d (m/s) and
-        a_d (m/s^2) (None = 0), F_d (N). Returns the commanded point p (B, 3) and info {INFO_KEYS: (B,) bool}.
-        Raises ValueError (state unchanged) on a wrong shape or a NaN/inf anywhere in the inputs."""
-        shape = self._shape
-        v_d = self._zeros if v_d is None else v_d
-        if self.check_inputs:
-            for x, name in ((force, "force"), (p_d, "p_d"), (v_d, "v_d"), (a_d, "a_d"), (force_d, "force_d")):
-                if (x is not None or name != "a_d") and (not isinstance(x, Tensor) or x.shape != shape):
-                    self._check(x, name, shape)
-        try:
-            p, v, dev, spd, frc = admittance_step(self.p, self.v, force, force_d, p_d, v_d, a_d, self._coef,
-                                                  self._skip, self.check_inputs)
-        except NonFiniteError:
-            self._raise_nonfinite(force=force, p_d=p_d, v_d=v_d, a_d=self._zeros if a_d is None else a_d,
-                                  force_d=force_d)
-        self.p, self.v = p, v
-        f = self._false
-        info = {
-            "deviation_clamped": f if dev is None else dev,
-            "speed_clamped": f if spd is None else spd,
-            "force_limited": f if frc is None else frc,
-        }
-        return p, info
-
-    @staticmethod
-    def _raise_nonfinite(**inputs: Tensor) -> None:
-        bad = [name for name, x in inputs.items() if not bool(torch.isfinite(x).all())]
-        raise ValueError(f"admittance step inputs contain NaN/inf: {bad or 'none (state or gains overflowed)'}")
-
-    def step_rotation(self, torque: Tensor, q_d: Tensor, w_d: Tensor | None = None,
-                      torque_d: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
-        """Rotational admittance substep (only if the config enables it): torque (B, 3) N m BY the environment
-        ON the hand, world frame; q_d (B, 4) desired orientation (w, x, y, z); w_d (B, 3) rad/s world; tau_d.
-        Returns the commanded orientation q (B, 4) and info {"rot_speed_clamped": (B,) bool}.
-        Semi-implicit Euler like the translation: w += (I^-1 (tau - tau_d - B_r (w - w_d) - K_r e_R)) dt,
-        then q <- exp(w dt) q (world-frame angular velocity, left multiplication)."""
-        if not self.config.rot_enabled:
-            raise ValueError("the rotational channel is off: set AdmittanceConfig.rot_inertia/rot_damping/"
-                             "rot_stiffness")
-        w_d = self._zeros if w_d is None else w_d
-        torque_d = self._zeros if torque_d is None else torque_d
-        for x, name, shp in ((torque, "torque", self._shape), (q_d, "q_d", (self.batch_size, 4)),
-                             (w_d, "w_d", self._shape), (torque_d, "torque_d", self._shape)):
-            self._check(x, name, shp)
-        q, w, flag = rotation_step(self.q, self.w, torque, torque_d, q_d, w_d, self._rot_inv_inertia,
-                                   self._rot_damping, self._rot_stiffness, self._dt, self._max_rot_speed)
-        if self.check_inputs and not math.isfinite(float(w.sum())):
-            self._raise_nonfinite(torque=torque, q_d=q_d, w_d=w_d, torque_d=torque_d)
-        self.q, self.w = q, w
-        return q, {"rot_speed_clamped": self._false if flag is None else flag.view(-1)}
-
-
-def rotation_step(q: Tensor, w: Tensor, torque: Tensor, torque_d: Tensor, q_d: Tensor, w_d: Tensor,
-                  inv_inertia: Tensor, damping: Tensor, stiffness: Tensor, dt: Tensor,
-                  max_speed: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor | None]:
-    """One substep of the rotational channel (see :meth:`AdmittanceController.step_rotation`). Differentiable.
-
-    q, q_d (B, 4); w, w_d (B, 3) rad/s world; torque, torque_d (B, 3) N m world; gains (3,) or (B, 3).
-    Returns (q_new (B, 4), w_new (B, 3), speed flag (B, 1) or None).
-    """
-    e_rot = geo.quat_error(q, q_d)  # (B, 3) rotvec of R R_d^T, world
-    w_new = w + (torque - torque_d - damping * (w - w_d) - stiffness * e_rot) * inv_inertia * dt
-    flag = None
-    if max_speed is not None:
-        n = torch.linalg.vector_norm(w_new, dim=-1, keepdim=True)
-        flag = n > max_speed
-        w_new = w_new * _clamp_scale(n, max_speed)
-    q_new = geo.quat_normalize(geo.quat_mul(geo.rotvec_to_quat(w_new * dt), q))
-    return q_new, w_new, flag

@@ -322,7 +322,7 @@ class RobosuiteRobot:
         robosuite's world frame) and 16 closure fractions clamped to [0, 1], used by the next physics step's
         :meth:`robosuite_action`. Returns True if the workspace clamp acted; ValueError on NaN/inf or a zero
         quaternion (nothing set)."""
-        code = kernels.set_command(pos, quat, fingers, self._state.buf)
+        code = kernels.set_command(*kernels.as_f64(pos, quat, fingers), self._state.buf)
         if code < 0:
             raise ValueError(f"robot command has NaN/inf or a zero quaternion: pos={np.asarray(pos).tolist()}, "
                              f"quat={np.asarray(quat).tolist()}, fingers={np.asarray(fingers).tolist()}")

@@ -8,7 +8,13 @@ filtered F/T reading, and the compliant point is what the arm tracks; in ``posit
 "w/o FC" ablation) the arm tracks the interpolated pose and F_d is ignored.
 
 This is the single implementation of the execution loop: the TorchRL transform (``envs``), the scripted
-demonstrators and teleoperation all call it.
+demonstrators and teleoperation all call it. It drives any robot of the contract ``sim.contract``
+(readings, limits and one command call; the robot clamps to its workspace and finger range) and keeps its
+own state: the compliant point p (m) and its velocity (m/s), float64 numpy.
+
+Speed: everything per policy step and per physics step is compiled (``control.admittance_numba``: the
+segment's interpolation, then per substep the force trace + admittance law + limits in one call); per
+physics step the loop makes that call, the robot's one command call and ``sim.step(1)``, no torch.
 """
 
 from __future__ import annotations
@@ -16,16 +22,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from admitdiff import geometry as geo
 from admitdiff import keys
-from admitdiff.control import admittance_numba
-from admitdiff.control.admittance import AdmittanceConfig, AdmittanceController
-from admitdiff.control.interpolate import Chunk, interpolate
-from admitdiff.sim import kernels
+from admitdiff.control import admittance_numba as anb
+from admitdiff.control.admittance import AdmittanceConfig
+from admitdiff.sim.contract import ExecutionSim
 
 MODES = ("admittance", "position")
+
+# (start, stop) of each block of the action layout, for the compiled interpolation
+_SLICES = tuple(np.array([s.start, s.stop], np.int64) for s in
+                (keys.ACTION_POS, keys.ACTION_ROT6D, keys.ACTION_FINGERS, keys.ACTION_FORCE))
 
 
 @dataclass
@@ -41,42 +48,49 @@ class StepTrace:
 
 
 class Executor:
-    """Executes chunk points on a ``TaskSim``/``RobotSim`` with one admittance controller (batch of 1)."""
+    """Executes chunk points on an ``ExecutionSim`` (``TaskSim``, ``RobotSim``, robosuite's) with one
+    admittance law (its state: ``point_m`` (3,) m and ``velocity_m_s`` (3,) m/s, world frame)."""
 
-    def __init__(self, sim, admittance: AdmittanceConfig, mode: str = "admittance",
+    def __init__(self, sim: ExecutionSim, admittance: AdmittanceConfig, mode: str = "admittance",
                  substeps: int = keys.SUBSTEPS):
         if mode not in MODES:
             raise ValueError(f"unknown execution mode {mode!r}; choices are {list(MODES)}")
         self.sim, self.mode, self.substeps = sim, mode, int(substeps)
         self.config = admittance
-        self.controller = AdmittanceController(admittance, batch_size=1, dtype=torch.float64)
-        dt = sim.model.opt.timestep
+        dt = sim.robot.control_dt_s
         # substep k ends at (k + 1) dt: the new point is reached at the end of the policy step
-        self._t = torch.arange(1, self.substeps + 1, dtype=torch.float64) * dt
+        self._t = np.arange(1, self.substeps + 1, dtype=np.float64) * dt
         self._t_end = float(self.substeps * dt)
-        # the 500 Hz loop runs the compiled single-env step of the same law (control.admittance_numba);
-        # the torch controller holds the state between policy steps and is the batched/differentiable reference
-        mass, damping, stiffness = (g.reshape(-1, 3)[0].numpy() for g in self.controller.gains)
-        self._coef = admittance_numba.coefficients(mass, damping, stiffness, admittance.dt)
-        self._lim = admittance_numba.limits(admittance.max_deviation_m, admittance.max_speed_m_s,
-                                            admittance.force_limit_n)
+        a = admittance
+        self._law = anb.pack_law(a.mass, a.damping, a.stiffness, a.dt, a.max_deviation_m, a.max_speed_m_s,
+                                 a.force_limit_n)
+        self.point_m, self.velocity_m_s = np.zeros(3), np.zeros(3)
         self.reset()
 
     def reset(self) -> None:
         """Start from the robot's current pose: the desired point = the current EE pose, fingers, zero force."""
-        r = self.sim.robot
         self.last_point = self.current_point()
-        self.controller.reset(None, torch.as_tensor(r.ee_pos().copy(), dtype=torch.float64).view(1, 3))
+        self.point_m[:] = self.sim.robot.ee_pos()
+        self.velocity_m_s[:] = 0.0
 
     def current_point(self) -> np.ndarray:
         """(28,) the action that would hold the robot where it is (measured pose, finger positions, F)."""
         r = self.sim.robot
         a = np.zeros(keys.ACTION_DIM)
+        R = np.asarray(r.ee_mat())
         a[keys.ACTION_POS] = r.ee_pos()
-        a[keys.ACTION_ROT6D] = geo.matrix_to_rotation6d(torch.as_tensor(r.ee_mat().copy())).numpy()
+        a[keys.ACTION_ROT6D] = np.concatenate([R[:, 0], R[:, 1]])  # rotation6d: the first two columns
         a[keys.ACTION_FINGERS] = r.fingers()
         a[keys.ACTION_FORCE] = r.wrench()[:3]
         return a
+
+    def _desired(self, point: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The segment from the last point to ``point`` at the substep times (compiled twin of
+        ``control.interpolate``): p_d (n, 3) m, v_d (3,) m/s, quat (n, 4), fingers (n, 16), F_d (n, 3) N."""
+        n = self.substeps
+        p_d, v_d, quat, fingers, f_d = np.empty((n, 3)), np.empty(3), np.empty((n, 4)), np.empty((n, 16)), np.empty((n, 3))
+        anb.segment(self.last_point, point, self._t, self._t_end, *_SLICES, p_d, v_d, quat, fingers, f_d)
+        return p_d, v_d, quat, fingers, f_d
 
     def execute(self, point: np.ndarray) -> StepTrace:
         """Run one policy step toward ``point`` (28,). NaN or a wrong shape raises before any physics step."""
@@ -87,52 +101,29 @@ class Executor:
         if point.shape != (keys.ACTION_DIM,):
             raise ValueError(f"action point must have shape ({keys.ACTION_DIM},) = "
                              f"[pos 3 | rot6d 6 | fingers 16 | force 3], got {point.shape}")
-        knots = torch.as_tensor(np.stack([self.last_point, point]))[None]  # (1, 2, 28)
-        chunk = Chunk.from_action(knots, t0=0.0, dt=self._t_end)           # validates NaN / shapes
-        des = interpolate(chunk, self._t)                                  # (1, 50, ·)
-        p_d, v_d, a_d = des.pos[0], des.vel[0], des.acc[0]                 # (50, 3)
-        f_d = des.force[0]
-        quats = des.quat[0].numpy()
-        lo_f, hi_f = self.sim.robot.finger_range[:, 0], self.sim.robot.finger_range[:, 1]
-        fingers = np.clip(des.fingers[0].numpy(), lo_f, hi_f)
+        if not np.isfinite(point).all():
+            raise ValueError(f"action point contains NaN/inf (first at index {int(np.argmin(np.isfinite(point)))})")
+        p_d, v_d, quats, fingers, f_d = self._desired(point)
 
-        sim, r, ctrl = self.sim, self.sim.robot, self.controller
+        sim, r = self.sim, self.sim.robot
         n = self.substeps
-        tr_f, tr_cmd, tr_pos = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+        tr_f, tr_cmd, tr_pos = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
         flags = np.zeros(3, np.int64)
         ws = 0
         admit = self.mode == "admittance"
-        p_d_np, v_d_np, a_d_np, f_d_np = p_d.numpy(), v_d.numpy(), a_d.numpy(), f_d.numpy()
-        p, v = ctrl.p[0].numpy().copy(), ctrl.v[0].numpy().copy()
-        cf, cd, cs = self._coef
-        dt, lim = self.config.dt, self._lim
-        lo, hi = r.lo, r.hi
-        f_now = r._wrench_filt  # filtered wrench, updated in place after every physics step
-        ee = r.data.site_xpos[r.site]
+        p, v, law, dt = self.point_m, self.velocity_m_s, self._law, self.config.dt
         for k in range(n):
-            tr_f[k] = f_now[:3]
-            if admit:
-                if not admittance_numba.step(p, v, f_now[:3], f_d_np[k], p_d_np[k], v_d_np[k], a_d_np[k],
-                                             cf, cd, cs, dt, lim, flags):
-                    raise FloatingPointError(f"admittance state became non-finite (F={f_now[:3]}, p_d={p_d_np[k]})")
-                cmd = p.copy()
-            else:
-                cmd = p_d_np[k].copy()
-            ws += kernels.clamp_box(cmd, lo, hi)
-            r.target_pos = cmd
-            r.target_quat = quats[k]
-            r.finger_target = fingers[k]
-            tr_cmd[k] = cmd
+            f = r.wrench()
+            if not anb.substep(k, admit, p, v, f, f_d, p_d, v_d, law, dt, flags, tr_f, tr_cmd):
+                raise FloatingPointError(f"admittance state became non-finite (F={f[:3]}, p_d={p_d[k]})")
+            ws += r.command(tr_cmd[k], quats[k], fingers[k])
+            tr_cmd[k] = r.target_pos  # after the robot's workspace clamp
             sim.step(1)
-            tr_pos[k] = ee
-        if admit:
-            ctrl.p[0] = torch.from_numpy(p)
-            ctrl.v[0] = torch.from_numpy(v)
-        else:  # position mode: the compliant point follows p_d, so a switch to admittance starts there
-            ctrl.p[0] = torch.from_numpy(p_d_np[-1])
-            ctrl.v[0] = 0.0
+            tr_pos[k] = r.ee_pos()
+        if not admit:  # position mode: the compliant point follows p_d, so a switch to admittance starts there
+            p[:] = p_d[-1]
+            v[:] = 0.0
         limits = {"deviation_clamped": int(flags[0]), "speed_clamped": int(flags[1]),
                   "force_limited": int(flags[2]), "workspace_clamped": int(ws)}
         self.last_point = point
-        return StepTrace(force=tr_f, force_desired=f_d.numpy().copy(), pos_cmd=tr_cmd,
-                         pos_desired=p_d.numpy().copy(), pos=tr_pos, limits=limits)
+        return StepTrace(force=tr_f, force_desired=f_d, pos_cmd=tr_cmd, pos_desired=p_d, pos=tr_pos, limits=limits)

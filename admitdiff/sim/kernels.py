@@ -15,6 +15,8 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from admitdiff import geometry_np as gnp
+
 
 @dataclass(frozen=True)
 class ArmChain:
@@ -153,7 +155,10 @@ def _chol_solve6(A, b, out):
 @njit(cache=True)
 def rot_err(R_des, R, out):
     """Rotation vector (rad, world frame) of R_des Rᵀ: the rotation that takes R onto R_des."""
-    M = R_des @ R.T
+    M = np.empty((3, 3))  # R_des Rᵀ by explicit loops: numba's ``@`` on 3x3 goes through BLAS (~1 µs a call)
+    for i in range(3):
+        for j in range(3):
+            M[i, j] = R_des[i, 0] * R[j, 0] + R_des[i, 1] * R[j, 1] + R_des[i, 2] * R[j, 2]
     c = min(max(0.5 * (M[0, 0] + M[1, 1] + M[2, 2] - 1.0), -1.0), 1.0)
     th = np.arccos(c)
     vx = 0.5 * (M[2, 1] - M[1, 2])
@@ -292,3 +297,106 @@ def limit_pose(cmd_pos, cmd_R, target_pos, target_R, max_step, max_ang_step):
         tmp = np.zeros((3, 3))
         _mat3(Rs, cmd_R, tmp)
         cmd_R[:, :] = tmp
+
+
+# ---- the robot's command and control state in ONE float64 array -------------------------------------------
+# Every array argument of a compiled call costs ~0.2-0.3 µs of dispatch (its type is checked per call); the
+# 500 Hz calls below take this one array instead of a dozen. ``CommandState`` gives Python its named views.
+_LAYOUT = (("target_pos", 3), ("target_quat", 4), ("target_R9", 9), ("finger_target", 16),  # the command
+           ("lo", 3), ("hi", 3), ("finger_lo", 16), ("finger_hi", 16),                       # its limits
+           ("cmd_pos", 3), ("cmd_R9", 9), ("q_cmd", 6), ("tau_ff", 6),                       # control state
+           ("gains", 4), ("q_lo", 6), ("q_hi", 6), ("weight", 3))                            # control constants
+_OFF = {}
+_o = 0
+for _name, _n in _LAYOUT:
+    _OFF[_name] = (_o, _o + _n)
+    _o += _n
+STATE_SIZE = _o
+# numba reads module-level ints as compile-time constants
+TGT_POS, TGT_QUAT, TGT_R9, FINGERS = (_OFF[k][0] for k in ("target_pos", "target_quat", "target_R9", "finger_target"))
+LO, HI, FINGER_LO, FINGER_HI = (_OFF[k][0] for k in ("lo", "hi", "finger_lo", "finger_hi"))
+CMD_POS, CMD_R9, Q_CMD, TAU_FF = (_OFF[k][0] for k in ("cmd_pos", "cmd_R9", "q_cmd", "tau_ff"))
+GAINS, Q_LO, Q_HI, WEIGHT = (_OFF[k][0] for k in ("gains", "q_lo", "q_hi", "weight"))
+N_FINGERS, N_ARM = 16, 6
+
+
+class CommandState:
+    """The targets, limits and control state of one robot in one array ``buf`` (``_LAYOUT``), with a named
+    view of each block (``target_pos``, ``target_quat``, ``target_R9``, ``finger_target``, ``lo``, ``hi``,
+    ``finger_lo``, ``finger_hi``, ``cmd_pos``, ``cmd_R9``, ``q_cmd``, ``tau_ff``, ``gains`` = [max speed m/s,
+    max angular speed rad/s, IK rotation weight m/rad, IK damping m], ``q_lo``, ``q_hi``, ``weight``)."""
+
+    def __init__(self, lo, hi, finger_range):
+        self.buf = np.zeros(STATE_SIZE)
+        for name, (a, b) in _OFF.items():
+            setattr(self, name, self.buf[a:b])
+        self.lo[:], self.hi[:] = lo, hi
+        fr = np.asarray(finger_range, float)
+        self.finger_lo[:], self.finger_hi[:] = fr[:, 0], fr[:, 1]
+
+
+def as_f64(*xs):
+    """The arguments as float64 arrays; an ndarray of float64 passes as is (the per-step call costs nothing)."""
+    return tuple(x if type(x) is np.ndarray and x.dtype == np.float64 else np.asarray(x, np.float64) for x in xs)
+
+
+@njit(cache=True)
+def set_command(pos, quat, fingers, st):
+    """Store one command of the robot contract (``sim.contract``) in the state array ``st``: the EE target
+    position (m, world) clamped to the workspace box [lo, hi], the unit target quaternion (w, x, y, z) and its
+    matrix, the finger targets clamped to [finger_lo, finger_hi]. Returns -1 (nothing stored) for a non-finite
+    input or a zero quaternion, else 1 if the workspace clamp acted, 0 if not."""
+    n2 = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]
+    if not (np.isfinite(n2) and n2 > 1e-12):
+        return -1
+    for i in range(3):
+        if not np.isfinite(pos[i]):
+            return -1
+    for i in range(N_FINGERS):
+        if not np.isfinite(fingers[i]):
+            return -1
+    n = np.sqrt(n2)
+    for i in range(4):
+        st[TGT_QUAT + i] = quat[i] / n
+    st[TGT_R9:TGT_R9 + 9] = gnp.quat_to_matrix(st[TGT_QUAT:TGT_QUAT + 4]).ravel()
+    hit = 0
+    for i in range(3):
+        x = pos[i]
+        if x < st[LO + i]:
+            x, hit = st[LO + i], 1
+        elif x > st[HI + i]:
+            x, hit = st[HI + i], 1
+        st[TGT_POS + i] = x
+    for i in range(N_FINGERS):
+        st[FINGERS + i] = min(max(fingers[i], st[FINGER_LO + i]), st[FINGER_HI + i])
+    return hit
+
+
+@njit(cache=True)
+def control_step(st, body_pos, body_R, joint, axis, site_pos, site_R, dt, iters, ee_pos, sub_com, qfrc_arm,
+                 ctrl, act):
+    """One 500 Hz update of the Cartesian layer on the state array ``st`` (``CommandState``), in one call:
+    move the commanded pose toward the target within the speed limits, ``iters`` DLS IK steps from the
+    previous joint command, the payload feed-forward on the arm dofs, and the arm and finger actuator targets.
+
+    ``ee_pos``/``sub_com`` (3,) the site position and the sensed subtree's COM (m, world; views into MjData);
+    ``qfrc_arm`` (6,) view of ``qfrc_applied`` on the arm dofs; ``ctrl`` MjData.ctrl; ``act`` (22,) the arm's
+    6 then the fingers' 16 actuator ids.
+    """
+    cmd_pos, q_cmd, tau_ff = st[CMD_POS:CMD_POS + 3], st[Q_CMD:Q_CMD + N_ARM], st[TAU_FF:TAU_FF + N_ARM]
+    cmd_R = st[CMD_R9:CMD_R9 + 9].reshape(3, 3)
+    limit_pose(cmd_pos, cmd_R, st[TGT_POS:TGT_POS + 3], st[TGT_R9:TGT_R9 + 9].reshape(3, 3),
+               st[GAINS] * dt, st[GAINS + 1] * dt)
+    lever = np.empty(3)
+    for i in range(3):
+        lever[i] = sub_com[i] - ee_pos[i]   # site -> subtree COM, m
+    for _ in range(iters):
+        q_new = ik_step(q_cmd, cmd_pos, cmd_R, body_pos, body_R, joint, axis, site_pos, site_R, st[GAINS + 2],
+                        st[GAINS + 3], st[Q_LO:Q_LO + N_ARM], st[Q_HI:Q_HI + N_ARM], st[WEIGHT:WEIGHT + 3],
+                        lever, tau_ff)
+        q_cmd[:] = q_new
+        qfrc_arm[:] = tau_ff
+    for j in range(N_ARM):
+        ctrl[act[j]] = q_cmd[j]
+    for j in range(N_FINGERS):
+        ctrl[act[N_ARM + j]] = st[FINGERS + j]

@@ -1,7 +1,9 @@
 """The simulated robot: Cartesian control of the UR5e through damped-least-squares IK, LEAP finger
 targets, and the wrist F/T reading (gravity-compensated, optionally low-pass filtered).
 
-Control at every 500 Hz physics step (``Robot.control_step``)::
+The robot implements the executor's contract (``sim.contract.ExecutionRobot``): readings, limits and ONE
+command call, :meth:`Robot.command` (EE target + finger targets, with the workspace clamp and the finger
+range applied here). Control at every 500 Hz physics step (``Robot.control_step``, one compiled call)::
 
     EE target (pos m, quat wxyz, world)  ──speed limit──►  x_cmd  ──DLS IK (compiled kinematics)──►  q_cmd
     q_cmd ──► UR5e position actuators          finger targets (rad) ──► LEAP position actuators
@@ -31,6 +33,8 @@ import mujoco
 import numpy as np
 
 from admitdiff import keys
+from admitdiff import geometry_np as gnp
+from admitdiff.geometry_np import lowpass_alpha
 from admitdiff.sim import kernels
 
 
@@ -78,22 +82,14 @@ def _ids(model: mujoco.MjModel, objtype, names) -> np.ndarray:
     return np.array(out)
 
 
-def quat_error(q_target: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Rotation vector (rad, world frame) that rotates q onto q_target: log(q_t ⊗ q⁻¹)."""
-    err = np.zeros(3)
-    mujoco.mju_subQuat(err, q_target, q)  # body-frame difference of q_target vs q: log(q⁻¹ q_t)
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, q)
-    return R.reshape(3, 3) @ err
-
-
 class WristFT:
     """A wrist F/T sensor: MuJoCo ``force``/``torque`` sensors on a site, read in the keys.py convention
     (the wrench BY the environment ON the hand, world frame, the weight of the sensed subtree removed at its
     current centre of mass), and the first-order low-pass of the paper (``cutoff_hz``; None: no filter).
 
-    ``filt`` (6,) [F N | τ N·m, about the site] is updated IN PLACE by :meth:`update` after every physics
-    step, so the execution loop may hold a reference to it. Used by our robot and by the robosuite adapter.
+    ``filt`` (6,) [F N | τ N·m, about the site] is updated in place by :meth:`update` after every physics
+    step. Used by our robot and by the robosuite adapter. The MjData rows it reads are bound once here (views
+    stay valid for the MjData's life): per physics step, looking them up again cost more than the arithmetic.
     """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, site: int, force_adr: int, torque_adr: int,
@@ -105,11 +101,14 @@ class WristFT:
         self.cutoff_hz = cutoff_hz
         self.filt = np.zeros(6)
         self._raw = np.zeros(6)
+        # wrench_update's arguments before and after alpha (MjData rows bound once)
+        self._args_in = (data.sensordata, self.f0, self.t0, data.site_xmat[self.site], data.site_xpos[self.site],
+                         data.subtree_com[self.body], self.weight)
+        self._args_out = (self.filt, self._raw)
+        self._alpha_dt = (None, 1.0)  # (dt s, low-pass factor at that dt): computed once, not per step
 
     def _run(self, alpha: float, filt: np.ndarray) -> None:
-        d = self.data
-        kernels.wrench_update(d.sensordata, self.f0, self.t0, d.site_xmat[self.site], d.site_xpos[self.site],
-                              d.subtree_com[self.body], self.weight, alpha, filt, self._raw)
+        kernels.wrench_update(*self._args_in, alpha, filt, self._raw)
 
     def raw(self) -> np.ndarray:
         """(6,) unfiltered reading (see the class docstring)."""
@@ -121,9 +120,13 @@ class WristFT:
         self.filt[:] = self.raw()
 
     def update(self, dt: float) -> None:
-        """y += a (x − y), a = dt / (RC + dt), RC = 1 / (2π f_c). Call once per physics step."""
-        a = 1.0 if self.cutoff_hz is None else dt / (1.0 / (2 * np.pi * self.cutoff_hz) + dt)
-        self._run(a, self.filt)
+        """y += a (x − y) with a = ``geometry_np.lowpass_alpha(cutoff_hz, dt)`` (1: no filter). Call once per
+        physics step of ``dt`` s."""
+        last_dt, a = self._alpha_dt
+        if dt != last_dt:
+            a = 1.0 if self.cutoff_hz is None else lowpass_alpha(self.cutoff_hz, dt)
+            self._alpha_dt = (dt, a)
+        kernels.wrench_update(*self._args_in, a, *self._args_out)
 
     def wrench(self, frame: str = "world") -> np.ndarray:
         """Filtered wrench (6,), in ``frame`` 'world' or 'ee' (the sensor site frame)."""
@@ -137,7 +140,8 @@ class WristFT:
 
 
 class Robot:
-    """Cartesian + finger control and F/T sensing for one ``MjData`` of a scene from ``sim.scene``."""
+    """Cartesian + finger control and F/T sensing for one ``MjData`` of a scene from ``sim.scene``; implements
+    ``sim.contract.ExecutionRobot``."""
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, cfg: RobotConfig | None = None):
         self.model, self.data, self.cfg = model, data, cfg or RobotConfig()
@@ -160,31 +164,64 @@ class Robot:
         self.torque_adr = slice(model.sensor_adr[ts], model.sensor_adr[ts] + 3)
         self.tip_sites = _ids(model, J.mjOBJ_SITE, [f"{t}_tip_site" for t in keys.FINGERTIPS])
         self.chain = kernels.ArmChain.from_model(model, self.site, self.arm_jnt)
-        self._tau_ff = np.zeros(6)
         self.ft = WristFT(model, data, self.site, model.sensor_adr[fs], model.sensor_adr[ts], self.cfg.ft_cutoff_hz)
-        self._wrench_filt = self.ft.filt          # updated in place: the executor reads it every physics step
         self._weight = self.ft.weight
-        self._target_R9 = np.zeros(9)
         self._dadr = slice(int(self.arm_dadr[0]), int(self.arm_dadr[0]) + 6)
         if not np.array_equal(self.arm_dadr, np.arange(self.arm_dadr[0], self.arm_dadr[0] + 6)):
             raise RuntimeError("arm dofs must be contiguous")
         self.lo, self.hi = np.asarray(self.cfg.workspace_low, float), np.asarray(self.cfg.workspace_high, float)
+        # targets, limits and control state in one array, written in place by the kernels; the attributes
+        # below are views of it (kernels.CommandState)
+        self._state = st = kernels.CommandState(self.lo, self.hi, self.finger_range)
+        self.target_pos, self.target_quat, self._target_R9 = st.target_pos, st.target_quat, st.target_R9
+        self.cmd_pos, self.cmd_R = st.cmd_pos, st.cmd_R9.reshape(3, 3)
+        self.q_cmd, self.finger_target, self._tau_ff = st.q_cmd, st.finger_target, st.tau_ff
+        st.gains[:] = self.cfg.max_speed, self.cfg.max_ang_speed, self.cfg.ik_rot_weight, self.cfg.ik_damping
+        st.q_lo[:], st.q_hi[:], st.weight[:] = self._q_lo, self._q_hi, self._weight
+        # the compiled control step's arguments, MjData views included (bound once: views stay valid for the
+        # MjData's life, and looking them up at every step cost more than the step's arithmetic)
+        c = self.chain
+        act = np.concatenate([self.arm_act, self.finger_act]).astype(np.int64)
+        self._ctl_args = (st.buf, c.body_pos, c.body_R, c.joint, c.axis, c.site_pos, c.site_R)
+        self._ctl_data = (data.site_xpos[self.site], data.subtree_com[self.ft_body], data.qfrc_applied[self._dadr],
+                          data.ctrl, act)
+        self._dt = float(model.opt.timestep)
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Call after ``qpos`` was set (and mj_forward run): targets and filters start at the current state."""
         d = self.data
-        self.q_cmd = d.qpos[self.arm_qadr].copy()
-        self.target_pos, self.target_quat = self.ee_pos().copy(), self.ee_quat().copy()
-        self.cmd_pos, self.cmd_R = self.target_pos.copy(), self.ee_mat().copy()
-        self.finger_target = d.qpos[self.finger_qadr].copy()
+        self.q_cmd[:] = d.qpos[self.arm_qadr]
+        self.finger_target[:] = d.qpos[self.finger_qadr]
+        # hold where the arm is (no workspace clamp: a reset pose is not a command)
+        self.target_pos[:], self.target_quat[:] = self.ee_pos(), self.ee_quat()
+        self._target_R9[:] = gnp.quat_to_matrix(self.target_quat).ravel()
+        self.cmd_pos[:], self.cmd_R[:] = self.target_pos, self.ee_mat()
         d.ctrl[self.arm_act] = self.q_cmd
         d.ctrl[self.finger_act] = self.finger_target
         d.qfrc_applied[:] = 0.0
         self._ik_fast(self.q_cmd, self.cmd_pos, self.ee_mat().copy())  # sets the payload feed-forward
         mujoco.mj_forward(self.model, d)  # sensors consistent with the new controls
         self.ft.reset()
+
+    # ------------------------------------------------------------------ limits (sim.contract)
+    @property
+    def workspace(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low (3,), high (3,)) m, world: the EE target is clamped to this box."""
+        return self.lo, self.hi
+
+    @property
+    def max_speed_m_s(self) -> float:
+        return float(self.cfg.max_speed)
+
+    @property
+    def max_ang_speed_rad_s(self) -> float:
+        return float(self.cfg.max_ang_speed)
+
+    @property
+    def control_dt_s(self) -> float:
+        return float(self.model.opt.timestep)
 
     # ------------------------------------------------------------------ readings
     def ee_pos(self, data: mujoco.MjData | None = None) -> np.ndarray:
@@ -211,13 +248,30 @@ class Robot:
 
     def wrench(self, frame: str = "world") -> np.ndarray:
         """Filtered wrench (6,), in ``frame`` 'world' or 'ee' (the F/T site frame)."""
-        return self.ft.wrench(frame)
+        return self.ft.filt.copy() if frame == "world" else self.ft.wrench(frame)
 
     def update_wrench_filter(self, dt: float) -> None:
         """Advance the F/T low-pass by one physics step (``WristFT.update``)."""
         self.ft.update(dt)
 
     # ------------------------------------------------------------------ targets
+    def command(self, pos: np.ndarray, quat: np.ndarray, fingers: np.ndarray) -> bool:
+        """The contract's one command (``sim.contract.ExecutionRobot.command``): EE target (pos (3,) m, quat
+        (4,) w x y z, world) clamped to the workspace box, finger targets (16,) rad clamped to their joint
+        range, in one compiled call. Returns True if the workspace clamp acted; TargetError on NaN/inf or a
+        zero quaternion (nothing set)."""
+        code = kernels.set_command(*kernels.as_f64(pos, quat, fingers), self._state.buf)
+        if code < 0:
+            raise TargetError(f"robot command has NaN/inf or a zero quaternion: pos={np.asarray(pos).tolist()}, "
+                              f"quat={np.asarray(quat).tolist()}, fingers={np.asarray(fingers).tolist()}")
+        return bool(code)
+
+    def _store_target(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        """EE target in place (the finger targets kept), through the same kernel as :meth:`command`."""
+        if kernels.set_command(np.asarray(pos, float), np.asarray(quat, float), self.finger_target,
+                               self._state.buf) < 0:
+            raise TargetError(f"EE target has NaN/inf or a zero quaternion: pos={pos}, quat={quat}")
+
     def set_ee_target(self, pos, quat) -> None:
         """EE target (pos (3,) m, quat (4,) wxyz), world frame. Refuses NaN and targets outside the workspace."""
         pos = np.asarray(pos, dtype=float)
@@ -232,7 +286,7 @@ class Robot:
         if np.any(pos < self.lo - 1e-9) or np.any(pos > self.hi + 1e-9):
             raise TargetError(f"EE target position {pos.round(4).tolist()} m is outside the workspace "
                               f"box low={self.lo.tolist()} high={self.hi.tolist()}")
-        self.target_pos, self.target_quat = pos, quat / n
+        self._store_target(pos, quat)
 
     def set_finger_targets(self, q) -> None:
         """16 finger joint targets (rad) in keys.FINGER_JOINTS order, clamped to the joint limits."""
@@ -241,7 +295,7 @@ class Robot:
             raise TargetError(f"finger targets need shape ({keys.FINGER_DIM},) in order {keys.FINGER_JOINTS}, got {q.shape}")
         if not np.all(np.isfinite(q)):
             raise TargetError(f"finger targets have NaN/inf: {q}")
-        self.finger_target = np.clip(q, self.finger_range[:, 0], self.finger_range[:, 1])
+        self.finger_target[:] = np.clip(q, self.finger_range[:, 0], self.finger_range[:, 1])
 
     # ------------------------------------------------------------------ control
     def _ik_fast(self, q: np.ndarray, pos: np.ndarray, R_des: np.ndarray) -> np.ndarray:
@@ -286,16 +340,10 @@ class Robot:
         return q, float(np.linalg.norm(pos - p)), float(np.linalg.norm(e))
 
     def control_step(self, dt: float | None = None) -> None:
-        """One 500 Hz control update: speed-limit the command, IK, write actuator targets."""
-        dt = self.model.opt.timestep if dt is None else dt
-        # move the command toward the target within the Cartesian speed limits (compiled)
-        mujoco.mju_quat2Mat(self._target_R9, self.target_quat)
-        kernels.limit_pose(self.cmd_pos, self.cmd_R, self.target_pos, self._target_R9.reshape(3, 3),
-                           self.cfg.max_speed * dt, self.cfg.max_ang_speed * dt)
-        for _ in range(self.cfg.ik_iters_per_step):
-            self.q_cmd = self._ik_fast(self.q_cmd, self.cmd_pos, self.cmd_R)
-        self.data.ctrl[self.arm_act] = self.q_cmd
-        self.data.ctrl[self.finger_act] = self.finger_target
+        """One 500 Hz control update in one compiled call (``kernels.control_step``): speed-limit the command
+        toward the target, DLS IK from the previous joint command, payload feed-forward, actuator targets."""
+        kernels.control_step(*self._ctl_args, self._dt if dt is None else dt, self.cfg.ik_iters_per_step,
+                             *self._ctl_data)
 
     def step(self, n: int = 1) -> None:
         """Control + physics for n steps (500 Hz each), updating the F/T filter."""
