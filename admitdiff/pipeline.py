@@ -105,26 +105,14 @@ PRESETS["long"] = dataclasses.replace(PRESETS["study"], name="long",
                                              "cp_teacher": 6000})
 
 
-def _obs_keys(force: bool, low_dim: bool, cameras: list[str]) -> list[str]:
-    obs = [] if low_dim else [keys.CAMERA_KEYS[c] for c in cameras]
-    obs += [keys.EE_POS, keys.EE_ROT6D, keys.FINGERS]
-    if force:
-        obs.append(keys.WRENCH)
-    if low_dim:
-        obs.append(keys.OBJECT_STATE)
-    return obs
-
-
 def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: Path, runs_root: Path) -> list[str]:
     """LightningCLI arguments for one training run of a study (on top of conf/experiment/<task>_<run>.yaml)."""
-    from admitdiff.sim.tasks.base import CONF_DIR, TaskConfig, task_class
+    from admitdiff.sim.tasks.base import CONF_DIR, task_class
 
-    suffix, force, teacher = TRAININGS[run]
-    tcfg = TaskConfig.load(task)
+    suffix, _, teacher = TRAININGS[run]   # the data's obs keys and horizons are the policy's (WindowDataModule)
     obs_dim = task_class(task).object_state_dim
     args = ["fit", "-c", str(CONF_DIR.parent / "experiment" / f"{task}_{suffix}.yaml"), "--run_dir", str(run_dir),
             "--data.data_root", str(store), "--data.batch_size", str(preset.batch_size),
-            "--data.obs_keys", json.dumps(_obs_keys(force, preset.low_dim, tcfg.cameras)),
             "--trainer.max_steps", str(preset.steps[run]), "--trainer.max_epochs", "-1",
             "--trainer.check_val_every_n_epoch", "1000000", "--trainer.limit_val_batches", "2",
             "--model.init_args.optim.warmup_steps", str(preset.warmup_steps),

@@ -18,7 +18,7 @@ import torch
 import yaml
 
 from admitdiff import keys
-from admitdiff.models import UNetConfig, edm
+from admitdiff.models import PolicyConfig, UNetConfig, edm
 from admitdiff.training.datamodule import WindowDataModule, split_episodes
 from admitdiff.training.diagnostics import distillation_gap, fixed_loader, module_loss, sampled_mse
 from admitdiff.training.export import check_compatible, export_policy, load_policy, read_export_config
@@ -38,8 +38,10 @@ def store_root(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def datamodule(store_root) -> WindowDataModule:
-    dm = WindowDataModule(str(store_root), LOWDIM_KEYS, batch_size=16, val_fraction=0.25)
+    dm = WindowDataModule(str(store_root), batch_size=16, val_fraction=0.25)
+    dm.use_policy(tiny_config(sampler="teacher"))      # the windows of the policy: its obs keys and horizons
     dm.setup("fit")
+    assert dm.obs_keys == LOWDIM_KEYS
     return dm
 
 
@@ -72,7 +74,8 @@ def test_module_refuses_data_that_lacks_an_observation(store_root):
 
 # ---- over-fitting a tiny fixed set of windows --------------------------------------------------------------
 def _fixed_windows(dm: WindowDataModule, reps: int = 16):
-    return dm.train_set.get_batch(list(range(0, len(dm.train_set), len(dm.train_set) // 4))[:4] * reps)
+    n = dm.train_buffer.num_windows
+    return dm.train_buffer.windows(list(range(0, n, n // 4))[:4] * reps)
 
 
 def _high_noise_denoising_mse(policy, batch) -> float:
@@ -283,7 +286,7 @@ def test_cli_fit_writes_checkpoint_offline_wandb_run_and_export(store_root, tmp_
         "model": {"class_path": "admitdiff.training.modules.TeacherModule",
                   "init_args": {"policy": {**tiny_config(sampler="teacher").to_dict()},
                                 "optim": {"warmup_steps": 1}}},
-        "data": {"data_root": str(store_root), "obs_keys": LOWDIM_KEYS, "batch_size": 8, "val_fraction": 0.25},
+        "data": {"data_root": str(store_root), "batch_size": 8, "val_fraction": 0.25},   # windows: the policy's
     }
     (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(cfg))
     env = {k: v for k, v in os.environ.items() if k != "WANDB_MODE"}     # the CLI's own default: offline
@@ -329,6 +332,9 @@ def test_every_experiment_config_parses_and_is_consistent(monkeypatch):
         assert task in keys.TASKS and method in ("admitdiff_teacher", "admitdiff_student", "dp", "cp_teacher",
                                                  "cp_student")
         assert cfg["data"]["data_root"] == f"data/{task}"
+        # the data's obs keys and horizons are the policy's (WindowDataModule.use_policy): not in the YAML
+        assert all(cfg["data"].get(k) is None for k in ("obs_keys", "obs_horizon", "pred_horizon",
+                                                         "action_horizon"))
         run_dirs.add(cfg["run_dir"])
         init = cfg["model"]["init_args"]
         if method.endswith("student"):
@@ -339,7 +345,8 @@ def test_every_experiment_config_parses_and_is_consistent(monkeypatch):
         assert pol["task"] == task and pol["method"] == method.split("_")[0]
         cams = [keys.CAMERA_KEYS[c] for c in pol["cameras"]]
         force = [keys.WRENCH] if pol["method"] == "admitdiff" else []
-        assert cfg["data"]["obs_keys"] == cams + [keys.EE_POS, keys.EE_ROT6D, keys.FINGERS] + force
+        obs = list(PolicyConfig.from_dict(pol).obs_spec())
+        assert obs == cams + [keys.EE_POS, keys.EE_ROT6D, keys.FINGERS] + force
         assert pol["unet"]["multi_head"] == (pol["method"] == "admitdiff")
     assert len(run_dirs) == 25
 

@@ -1,4 +1,4 @@
-"""Training windows over an :class:`~admitdiff.data.store.EpisodeStore`, Diffusion Policy's SequenceSampler.
+"""Training windows over an :class:`~admitdiff.data.store.EpisodeStore`, as a TorchRL replay buffer.
 
 Index convention (Chi et al. 2023, ``SequenceSampler`` with ``pad_before = To - 1``, ``pad_after = Ta - 1``).
 A window is anchored at its *current* step ``t`` (the last observed step). It holds
@@ -19,22 +19,36 @@ the edge step)::
        1     |                 0  1  2  3  4  4*          | 0, 1      | T T T T T F | 1 2 3
        2     |                 1  2  3  4  4* 4*          | 1, 2      | T T T T F F | 2 3 4
 
-Windows never cross episodes. Failed episodes are excluded unless ``include_failed=True``.
+Windows never cross episodes. Failed episodes are excluded unless ``include_failed=True``. Windows are numbered
+episode by episode (in the order of ``episodes``), anchors ascending.
+
+The buffer (:func:`window_buffer`) is a TorchRL ``TensorDictReplayBuffer``: a ``LazyTensorStorage`` holding every
+step of the selected episodes (loaded once, hashes verified on that load; ``scratch_dir``: a ``LazyMemmapStorage``
+there instead), a :class:`WindowSampler` that draws windows uniformly with replacement and turns them into
+storage rows (B, Tp) + the pad mask, and a storage read (:class:`WindowStorage`) that gathers the obs keys at the
+first To rows of each window only and the action at all Tp (a plain TorchRL read gathers every key at every
+row: with images, 8x the bytes at To=2, Tp=16). ``buffer.sample()`` is one batch TensorDict of batch size [B]:
+the obs keys (B, To, ...), the action (B, Tp, D), ``keys.PAD_MASK`` (B, Tp), ``keys.EPISODE`` (B,),
+``keys.STEP`` (B, Tp) (the episode step each window position was read from, after edge clamping) and TorchRL's
+``"index"`` (B, Tp) (the storage rows). The sampler keeps no state between draws, so
+``torchrl.data.ReplayBufferDataset`` streams it from DataLoader workers (each reseeded from the worker seed).
 """
 
 from __future__ import annotations
 
 import os
-from typing import Sequence
+from typing import Any, Sequence
 
 import torch
 from tensordict import TensorDict
-from torch.utils.data import Dataset
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import Sampler
 
 from admitdiff import keys
 from admitdiff.data.store import EpisodeStore
 
-__all__ = ["WindowDataset", "collate_windows", "window_count", "replay_buffer"]
+__all__ = ["WindowSampler", "WindowStorage", "WindowMemmapStorage", "WindowReplayBuffer", "window_buffer",
+           "window_count", "check_horizons"]
 
 
 def window_count(n_steps: int, obs_horizon: int, pred_horizon: int, action_horizon: int) -> int:
@@ -42,156 +56,197 @@ def window_count(n_steps: int, obs_horizon: int, pred_horizon: int, action_horiz
     return max(0, n_steps - pred_horizon + obs_horizon + action_horizon - 1)
 
 
-def collate_windows(windows: Sequence[TensorDict]) -> TensorDict:
-    """Stack window TensorDicts into a batch: obs (B, To, ...), action (B, Tp, D), pad mask (B, Tp)."""
-    return torch.stack(list(windows), dim=0)
+def check_horizons(obs_horizon: int, pred_horizon: int, action_horizon: int) -> None:
+    """To >= 1, Tp >= To, 1 <= Ta <= Tp - To + 1, or a ValueError naming the one that is not."""
+    for name, value in (("obs_horizon", obs_horizon), ("pred_horizon", pred_horizon),
+                        ("action_horizon", action_horizon)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    if pred_horizon < obs_horizon:
+        raise ValueError(f"pred_horizon={pred_horizon} must be >= obs_horizon={obs_horizon} "
+                         "(the action window starts at the first obs step)")
+    if action_horizon > pred_horizon - obs_horizon + 1:
+        raise ValueError(f"action_horizon={action_horizon} exceeds pred_horizon - obs_horizon + 1 = "
+                         f"{pred_horizon - obs_horizon + 1} (executed actions t..t+Ta-1 must lie in the "
+                         "predicted window)")
 
 
-class WindowDataset(Dataset):
-    """Fixed-length training windows, one per anchor step of every selected episode.
+class WindowSampler(Sampler):
+    """Draws training windows uniformly (with replacement) over episodes stored back to back.
 
     Args:
-        store: the episode store.
-        obs_keys: per-step observation keys to return, each shaped (To, ...).
-        action_key: the label key, returned (Tp, D).
-        obs_horizon: To >= 1. pred_horizon: Tp >= To. action_horizon: 1 <= Ta <= Tp - To + 1.
-        include_failed: keep episodes with ``success=False`` (default False: drop them).
-        episodes: explicit episode indices (e.g. a train/val split); overrides ``include_failed``.
+        lengths: the length of each stored episode, in storage order (episode ``i`` occupies the rows after
+            those of episodes ``0..i-1``).
+        obs_horizon, pred_horizon, action_horizon: To, Tp, Ta (see the module docstring).
 
-    Each item is a TensorDict (batch size []) with the obs keys (To, ...), ``action_key`` (Tp, D),
-    ``keys.PAD_MASK`` (Tp,) bool, ``keys.EPISODE`` () int64 and ``keys.STEP`` (Tp,) int64: the episode step
-    each window position was read from (after edge clamping). Use :func:`collate_windows` as the
-    DataLoader's ``collate_fn``, or :meth:`get_batch` for vectorised batches.
-
-    The selected episodes are loaded into memory once (file hashes verified on that load) and concatenated;
-    an index table of (episode start row, episode length, window start step) is built once.
+    ``sample(storage, B)`` returns the storage rows (B, Tp) of B windows (edge steps repeated) and the info
+    ``{keys.PAD_MASK: (B, Tp)}``; draws use the buffer's generator (``ReplayBuffer(generator=...)``). The
+    row and mask tables of every window are built once (``num_windows`` x Tp).
     """
 
-    def __init__(self, store: EpisodeStore, obs_keys: Sequence[str], action_key: str = keys.ACTION, *,
-                 obs_horizon: int = 2, pred_horizon: int = 16, action_horizon: int = 8,
-                 include_failed: bool = False, episodes: Sequence[int] | None = None):
-        for name, value in (("obs_horizon", obs_horizon), ("pred_horizon", pred_horizon),
-                            ("action_horizon", action_horizon)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if pred_horizon < obs_horizon:
-            raise ValueError(f"pred_horizon={pred_horizon} must be >= obs_horizon={obs_horizon} "
-                             "(the action window starts at the first obs step)")
-        if action_horizon > pred_horizon - obs_horizon + 1:
-            raise ValueError(f"action_horizon={action_horizon} exceeds pred_horizon - obs_horizon + 1 = "
-                             f"{pred_horizon - obs_horizon + 1} (executed actions t..t+Ta-1 must lie in the "
-                             "predicted window)")
-        if isinstance(obs_keys, str):
-            raise TypeError(f"obs_keys must be a sequence of keys, got the single str {obs_keys!r}")
-        obs_keys = tuple(obs_keys)
-        if not obs_keys:
-            raise ValueError("obs_keys is empty; expected at least one observation key")
-        if len(set(obs_keys)) != len(obs_keys) or action_key in obs_keys:
-            raise ValueError(f"obs_keys {obs_keys} must be distinct and must not contain action_key {action_key!r}")
-        schema = store.schema or {}
-        for key in (*obs_keys, action_key):
-            if key not in schema:
-                raise KeyError(f"key {key!r} is not in the store at {store.root}; available: {sorted(schema)}")
-        if len(schema[action_key]["shape"]) != 1:
-            raise ValueError(f"action_key {action_key!r} must be (T, D) per episode, got per-step shape "
-                             f"{schema[action_key]['shape']}")
+    requires_shared_state = False    # draws depend on the generator only: DataLoader workers may copy it
 
-        self.obs_keys = obs_keys
-        self.action_key = action_key
+    def __init__(self, lengths: Sequence[int], *, obs_horizon: int, pred_horizon: int, action_horizon: int):
+        check_horizons(obs_horizon, pred_horizon, action_horizon)
         self.obs_horizon, self.pred_horizon, self.action_horizon = obs_horizon, pred_horizon, action_horizon
-        self.episodes = list(episodes) if episodes is not None else \
-            store.episode_indices(None if include_failed else True)
-        if not self.episodes:
-            raise ValueError(f"no episodes selected from {store.root} (store has {store.num_episodes}, "
-                             f"{len(store.failed_episodes())} failed; include_failed={include_failed})")
+        offsets = torch.arange(pred_horizon, dtype=torch.int64)
+        rows, real, first = [], [], 0
+        for n_steps in lengths:
+            first_start = -(obs_horizon - 1)
+            starts = torch.arange(first_start, max(first_start, n_steps - pred_horizon + action_horizon))
+            raw = starts[:, None] + offsets                                  # (windows, Tp) unclamped steps
+            rows.append(first + raw.clamp(0, n_steps - 1))
+            real.append((raw >= 0) & (raw < n_steps))
+            first += int(n_steps)
+        self._rows = torch.cat(rows) if rows else torch.zeros(0, pred_horizon, dtype=torch.int64)
+        self._real = torch.cat(real) if real else torch.zeros(0, pred_horizon, dtype=torch.bool)
 
-        parts, rows = [], []   # rows: (episode id, first buffer row, length, window start step)
-        offset = 0
-        for index in self.episodes:
-            td = store.episode(index).select(*obs_keys, action_key)
-            n_steps = td.batch_size[0]
-            for start in range(-(obs_horizon - 1), n_steps - pred_horizon + action_horizon):
-                rows.append((index, offset, n_steps, start))
-            parts.append(td)
-            offset += n_steps
-        if not rows:
-            raise ValueError(f"episodes {self.episodes} are all too short for To={obs_horizon}, "
-                             f"Tp={pred_horizon}, Ta={action_horizon}: an episode needs at least "
-                             f"{pred_horizon - obs_horizon - action_horizon + 2} steps")
-        self._buffer = torch.cat(parts)                          # (N, ...) all selected steps
-        self._index = torch.tensor(rows, dtype=torch.int64)      # (num_windows, 4)
-        self._offsets = torch.arange(pred_horizon, dtype=torch.int64)  # (Tp,)
+    @property
+    def num_windows(self) -> int:
+        return self._rows.shape[0]
 
-    def __len__(self) -> int:
-        return self._index.shape[0]
+    def window_rows(self, windows: torch.Tensor | Sequence[int]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Storage rows (B, Tp) and ``{keys.PAD_MASK: (B, Tp)}`` of windows ``windows`` (negative: from the end)."""
+        windows = torch.as_tensor(windows, dtype=torch.int64).reshape(-1)
+        n = self.num_windows
+        if windows.numel() and (windows.min() < -n or windows.max() >= n):
+            raise IndexError(f"window index out of range [0, {n}): {windows.tolist()}")
+        windows = windows % max(n, 1)
+        return self._rows[windows], {keys.PAD_MASK: self._real[windows]}
 
-    def _steps(self, items: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        rows = self._index[items]                                            # (B, 4)
-        raw = rows[:, 3:4] + self._offsets                                   # (B, Tp) unclamped steps
-        length = rows[:, 2:3]
-        steps = raw.clamp(min=0).minimum(length - 1)                         # (B, Tp) edge-repeated
-        real = (raw >= 0) & (raw < length)                                   # (B, Tp)
-        return rows[:, 0], rows[:, 1:2] + steps, steps, real
+    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        if self.num_windows == 0:
+            raise RuntimeError("WindowSampler has no window to sample")
+        return self.window_rows(torch.randint(self.num_windows, (batch_size,), generator=self._rng))
 
-    def get_batch(self, items: torch.Tensor | Sequence[int]) -> TensorDict:
-        """Windows ``items`` as one TensorDict of batch size [B] (same content as stacking ``self[i]``)."""
-        items = torch.as_tensor(items, dtype=torch.int64).reshape(-1)
-        if items.numel() and (items.min() < -len(self) or items.max() >= len(self)):
-            raise IndexError(f"window index out of range [0, {len(self)}): {items.tolist()}")
-        items = items % len(self)
-        episode, buffer_rows, steps, real = self._steps(items)
-        obs_rows = buffer_rows[:, : self.obs_horizon]                        # (B, To)
-        out = {key: self._buffer.get(key)[obs_rows] for key in self.obs_keys}   # (B, To, ...)
-        out[self.action_key] = self._buffer.get(self.action_key)[buffer_rows]   # (B, Tp, D)
-        out[keys.PAD_MASK] = real
-        out[keys.EPISODE] = episode
-        out[keys.STEP] = steps
-        return TensorDict(out, batch_size=[items.shape[0]])
+    def _sampleable_count(self, storage, batch_size: int) -> int:
+        return self.num_windows
 
-    def __getitem__(self, item: int) -> TensorDict:
-        if isinstance(item, bool) or not isinstance(item, int):
-            item = int(item)
-        return self.get_batch([item])[0]
+    # the sampler holds no state beyond its tables (rebuilt from the store): nothing to save or restore
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        return None
+
+    def _empty(self) -> None:
+        return None
+
+    def dumps(self, path) -> None:
+        return None
+
+    def loads(self, path) -> None:
+        return None
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(num_windows={self.num_windows}, obs_horizon={self.obs_horizon}, "
+                f"pred_horizon={self.pred_horizon}, action_horizon={self.action_horizon})")
 
 
-def replay_buffer(store: EpisodeStore, batch_size: int, *, slice_len: int | None = None,
-                  include_failed: bool = False, episodes: Sequence[int] | None = None,
-                  select: Sequence[str] | None = None, scratch_dir: str | os.PathLike | None = None,
-                  strict_length: bool = True):
-    """A TorchRL ``TensorDictReplayBuffer`` over the store's steps (episodes contiguous, in index order).
+class _WindowReads:
+    """``get(rows)`` with window rows (B, Tp) from :class:`WindowSampler`: one TensorDict of batch size [B], the obs
+    keys read at the first To rows of each window only, the action and ``keys.STEP`` at all Tp, ``keys.EPISODE``
+    once per window. Any other index (an int, a slice, 1-D rows) reads steps as the TorchRL storage does."""
 
-    Every step carries ``keys.EPISODE`` and ``keys.STEP``. With ``slice_len`` the sampler is a
-    ``SliceSampler(traj_key=keys.EPISODE, output_layout="batch_time")`` and ``sample()`` returns
-    ``(batch_size // slice_len, slice_len)`` sub-trajectories that never cross episodes; without it, a
-    uniform ``RandomSampler`` over steps, shape ``(batch_size,)``. ``scratch_dir`` selects a
-    ``LazyMemmapStorage`` there (a memmap copy) instead of a ``LazyTensorStorage`` in RAM. ``select``
-    restricts the stored keys (EPISODE and STEP are always kept).
+    def _set_window(self, obs_keys: Sequence[str], obs_horizon: int, action_key: str) -> None:
+        self.obs_keys, self.obs_horizon, self.action_key = tuple(obs_keys), int(obs_horizon), action_key
+
+    def get(self, index):
+        if not (isinstance(index, torch.Tensor) and index.ndim == 2):
+            return super().get(index)
+        steps = super().get(slice(None))
+        obs_rows = index[:, : self.obs_horizon]
+        out = {key: steps.get(key)[obs_rows] for key in self.obs_keys}        # (B, To, ...)
+        out[self.action_key] = steps.get(self.action_key)[index]              # (B, Tp, D)
+        out[keys.STEP] = steps.get(keys.STEP)[index]                          # (B, Tp)
+        out[keys.EPISODE] = steps.get(keys.EPISODE)[index[:, 0]]              # (B,)
+        return TensorDict(out, batch_size=index.shape[:1])
+
+
+class WindowStorage(_WindowReads, LazyTensorStorage):
+    """A ``LazyTensorStorage`` of episode steps read as training windows (see :class:`_WindowReads`)."""
+
+    def __init__(self, max_size: int, *, obs_keys: Sequence[str], obs_horizon: int, action_key: str = keys.ACTION,
+                 **kwargs: Any) -> None:
+        super().__init__(max_size, **kwargs)
+        self._set_window(obs_keys, obs_horizon, action_key)
+
+
+class WindowMemmapStorage(_WindowReads, LazyMemmapStorage):
+    """A ``LazyMemmapStorage`` of episode steps read as training windows (see :class:`_WindowReads`)."""
+
+    def __init__(self, max_size: int, *, obs_keys: Sequence[str], obs_horizon: int, action_key: str = keys.ACTION,
+                 **kwargs: Any) -> None:
+        super().__init__(max_size, **kwargs)
+        self._set_window(obs_keys, obs_horizon, action_key)
+
+
+class WindowReplayBuffer(TensorDictReplayBuffer):
+    """A ``TensorDictReplayBuffer`` over a :class:`WindowStorage` and a :class:`WindowSampler` (made by
+    :func:`window_buffer`). ``sample()`` draws ``batch_size`` windows; :meth:`windows` reads given ones."""
+
+    @property
+    def num_windows(self) -> int:
+        return self.sampler.num_windows
+
+    def windows(self, windows: torch.Tensor | Sequence[int]) -> TensorDict:
+        """Windows ``windows`` (window numbers, see the module docstring) as one batch, the keys of ``sample()``."""
+        rows, info = self.sampler.window_rows(windows)
+        batch = self.storage.get(rows)
+        batch.update(info)
+        batch.set("index", rows)
+        return batch
+
+
+def _check_keys(store: EpisodeStore, obs_keys: Sequence[str], action_key: str) -> tuple[str, ...]:
+    if isinstance(obs_keys, str):
+        raise TypeError(f"obs_keys must be a sequence of keys, got the single str {obs_keys!r}")
+    obs_keys = tuple(obs_keys)
+    if not obs_keys:
+        raise ValueError("obs_keys is empty; expected at least one observation key")
+    if len(set(obs_keys)) != len(obs_keys) or action_key in obs_keys:
+        raise ValueError(f"obs_keys {obs_keys} must be distinct and must not contain action_key {action_key!r}")
+    schema = store.schema or {}
+    for key in (*obs_keys, action_key):
+        if key not in schema:
+            raise KeyError(f"key {key!r} is not in the store at {store.root}; available: {sorted(schema)}")
+    if len(schema[action_key]["shape"]) != 1:
+        raise ValueError(f"action_key {action_key!r} must be (T, D) per episode, got per-step shape "
+                         f"{schema[action_key]['shape']}")
+    return obs_keys
+
+
+def window_buffer(store: EpisodeStore, obs_keys: Sequence[str], action_key: str = keys.ACTION, *,
+                  obs_horizon: int, pred_horizon: int, action_horizon: int, batch_size: int,
+                  episodes: Sequence[int] | None = None, include_failed: bool = False,
+                  generator: torch.Generator | None = None,
+                  scratch_dir: str | os.PathLike | None = None) -> WindowReplayBuffer:
+    """The training windows of ``episodes`` (default: the successful ones, all with ``include_failed``) as a
+    :class:`WindowReplayBuffer` drawing ``batch_size`` windows per ``sample()`` (see the module docstring).
+
+    The episodes' ``obs_keys``, ``action_key``, ``keys.EPISODE`` and ``keys.STEP`` are loaded once into a
+    ``LazyTensorStorage`` (``scratch_dir``: a ``LazyMemmapStorage`` there). Raises ValueError / KeyError /
+    TypeError naming a bad horizon, a key the store lacks, no episode or only episodes too short for a window.
     """
-    # torchrl takes seconds to import; only this path needs it.
-    from torchrl.data import (LazyMemmapStorage, LazyTensorStorage, RandomSampler, SliceSampler,
-                              TensorDictReplayBuffer)
-
-    indices = list(episodes) if episodes is not None else store.episode_indices(None if include_failed else True)
-    if not indices:
-        raise ValueError(f"no episodes to put in the replay buffer (store has {store.num_episodes}, "
-                         f"include_failed={include_failed}, episodes={episodes})")
-    parts = []
-    for index in indices:
-        td = store.episode(index)
-        if select is not None:
-            td = td.select(*select, keys.EPISODE, keys.STEP, strict=True)
-        parts.append(td)
-    steps = torch.cat(parts)   # (N,)
-    n_total = steps.batch_size[0]
-    storage = (LazyMemmapStorage(n_total, scratch_dir=str(scratch_dir)) if scratch_dir is not None
-               else LazyTensorStorage(n_total))
-    if slice_len is not None:
-        if slice_len < 1 or batch_size % slice_len:
-            raise ValueError(f"batch_size={batch_size} must be a positive multiple of slice_len={slice_len}")
-        sampler = SliceSampler(slice_len=slice_len, traj_key=keys.EPISODE, strict_length=strict_length,
-                               cache_values=True, output_layout="batch_time")
-    else:
-        sampler = RandomSampler()
-    buffer = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size)
+    check_horizons(obs_horizon, pred_horizon, action_horizon)
+    obs_keys = _check_keys(store, obs_keys, action_key)
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    episodes = list(episodes) if episodes is not None else store.episode_indices(None if include_failed else True)
+    if not episodes:
+        raise ValueError(f"no episodes selected from {store.root} (store has {store.num_episodes}, "
+                         f"{len(store.failed_episodes())} failed; include_failed={include_failed})")
+    parts = [store.episode(i).select(*obs_keys, action_key, keys.EPISODE, keys.STEP) for i in episodes]
+    sampler = WindowSampler([p.batch_size[0] for p in parts], obs_horizon=obs_horizon, pred_horizon=pred_horizon,
+                            action_horizon=action_horizon)
+    if sampler.num_windows == 0:
+        raise ValueError(f"episodes {episodes} are all too short for To={obs_horizon}, Tp={pred_horizon}, "
+                         f"Ta={action_horizon}: an episode needs at least "
+                         f"{pred_horizon - obs_horizon - action_horizon + 2} steps")
+    steps = torch.cat(parts)
+    kw = dict(obs_keys=obs_keys, obs_horizon=obs_horizon, action_key=action_key)
+    storage = (WindowMemmapStorage(len(steps), scratch_dir=str(scratch_dir), **kw) if scratch_dir is not None
+               else WindowStorage(len(steps), **kw))
+    buffer = WindowReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size, generator=generator)
     buffer.extend(steps)
     return buffer

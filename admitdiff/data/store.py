@@ -602,16 +602,6 @@ class EpisodeStore:
             for stale in self._root.glob(f".{MANIFEST_FILE}.*.tmp"):
                 stale.unlink(missing_ok=True)
 
-    # ---- TorchRL ------------------------------------------------------------------------------------------------
-    def as_replay_buffer(self, batch_size: int, **kwargs: Any):
-        """A TorchRL ``TensorDictReplayBuffer`` over the store's steps.
-
-        Keyword arguments and layout: :func:`admitdiff.data.sampler.replay_buffer`.
-        """
-        from admitdiff.data.sampler import replay_buffer   # sampler imports this module
-
-        return replay_buffer(self, batch_size, **kwargs)
-
 
 def _read_manifest(root: Path) -> dict[str, Any]:
     path = root / MANIFEST_FILE

@@ -134,15 +134,7 @@ class PolicyModule(L.LightningModule):
         dm = self._trainer.datamodule if self._trainer is not None else None
         if dm is None:
             return
-        cfg = self.policy_config
-        if hasattr(dm, "obs_keys"):
-            missing = [k for k in cfg.obs_spec() if k not in dm.obs_keys]
-            if missing:
-                raise ValueError(f"data.obs_keys {dm.obs_keys} lacks {missing}, which the policy reads "
-                                 f"(policy obs: {sorted(cfg.obs_spec())})")
-            for name in ("obs_horizon", "pred_horizon", "action_horizon"):
-                if getattr(dm, name) != getattr(cfg, name):
-                    raise ValueError(f"data.{name}={getattr(dm, name)} but the policy's {name}={getattr(cfg, name)}")
+        cfg = self.policy_config   # the DataModule took its obs keys and horizons from it (its setup runs first)
         task = getattr(dm, "task", None)
         if cfg.task is not None and task is not None and task != cfg.task:
             raise ValueError(f"the data store at {getattr(dm, 'data_root', '?')} holds task {task!r}, "

@@ -14,9 +14,5 @@ model:
     optim: ../model/optim.yaml
 data:
   data_root: data/door
-  obs_keys: [image_global, ee_pos, ee_rot6d, fingers]
-  obs_horizon: 2
-  pred_horizon: 16
-  action_horizon: 8
   batch_size: 64
   val_fraction: 0.1

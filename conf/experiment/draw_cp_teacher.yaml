@@ -16,9 +16,5 @@ model:
     optim: ../model/optim.yaml
 data:
   data_root: data/draw
-  obs_keys: [image_global, image_palm, ee_pos, ee_rot6d, fingers]
-  obs_horizon: 2
-  pred_horizon: 16
-  action_horizon: 8
   batch_size: 64
   val_fraction: 0.1
