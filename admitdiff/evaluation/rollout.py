@@ -141,7 +141,7 @@ def _collect(env, module: ChunkPolicy, n_envs: int, quota: int, max_chunks: int,
     return batches
 
 
-def _episode_record(ep: list[TensorDictBase], mode: str) -> tuple[dict, dict, list[np.ndarray] | None]:
+def episode_record(ep: list[TensorDictBase], mode: str) -> tuple[dict, dict, list[np.ndarray] | None]:
     """One episode (its chunk steps) -> (metrics row, 500 Hz traces, video frames or None)."""
     nxt = [s.get("next") for s in ep]
     valid = [n.get(CHUNK_VALID) for n in nxt]                        # (Ta,) each
@@ -160,12 +160,29 @@ def _episode_record(ep: list[TensorDictBase], mode: str) -> tuple[dict, dict, li
     return row, tr, frames
 
 
+def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, seed: int = 0,
+                 cameras: tuple[str, ...] = (), image_size: int = 96, num_steps: int | None = None,
+                 progress: str | None = None) -> list[list[TensorDictBase]]:
+    """``trials`` episodes of an in-memory ``AdmitDiffPolicy`` on ``task`` through the chunk env (a collector
+    over ``workers`` envs), world seeds drawn from ``seed``; each episode its list of chunk steps.
+    ``progress``: a progress-bar label, or None for no bar."""
+    from torchrl.envs import ParallelEnv, SerialEnv
+
+    ta = policy.config.action_horizon
+    factory = functools.partial(_make_env, task, mode, ta, cameras, image_size)
+    env = ParallelEnv(workers, factory) if workers > 1 else SerialEnv(1, factory)
+    env.set_seed(EPISODE_SEED_MIN + 1000 * seed)
+    quota = math.ceil(trials / workers)
+    max_chunks = math.ceil(probe_seconds(task) / keys.POLICY_DT / ta) + 1
+    batches = _collect(env, ChunkPolicy(policy=policy, seed=seed, num_steps=num_steps), workers, quota, max_chunks,
+                       progress or "", progress is not None)
+    return [ep for env_eps in _episodes_from_batches(batches, workers, quota) for ep in env_eps][:trials]
+
+
 def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials: int = 20, workers: int = 1,
              video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
              num_steps: int | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder."""
-    from torchrl.envs import ParallelEnv, SerialEnv
-
     if task not in keys.TASKS:
         raise UserError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
     if trials < 1 or workers < 1:
@@ -177,21 +194,15 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     run = Path(out) if out else Path("results") / f"{task}_{method}"
     run.mkdir(parents=True, exist_ok=True)
 
-    n_envs = workers
-    factory = functools.partial(_make_env, task, mode, ta, env_cams, image_size)
-    env = ParallelEnv(n_envs, factory) if n_envs > 1 else SerialEnv(1, factory)
-    env.set_seed(EPISODE_SEED_MIN + 1000 * seed)
-    quota = math.ceil(trials / n_envs)
-    max_chunks = math.ceil(probe_seconds(task) / keys.POLICY_DT / ta) + 1
     t0 = time.perf_counter()
-    batches = _collect(env, ChunkPolicy(policy=policy, seed=seed, num_steps=num_steps), n_envs, quota, max_chunks,
-                       f"eval {task}/{method}", progress)
+    episodes = run_episodes(task, policy, mode, trials, workers, seed, env_cams, image_size, num_steps,
+                            f"eval {task}/{method}" if progress else None)
     wall = time.perf_counter() - t0
-    episodes = [ep for env_eps in _episodes_from_batches(batches, n_envs, quota) for ep in env_eps][:trials]
+    n_envs = workers
 
     rows = []
     for i, ep in enumerate(episodes):
-        row, tr, frames = _episode_record(ep, mode)
+        row, tr, frames = episode_record(ep, mode)
         rows.append(row)
         write_traces(run / "traces" / f"ep_{row['seed']}.npz", keys.PHYSICS_DT, force=tr[keys.TRACE_FORCE],
                      force_d=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], pos_d=tr[keys.TRACE_POS_DESIRED],
