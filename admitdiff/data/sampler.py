@@ -24,7 +24,7 @@ episode by episode (in the order of ``episodes``), anchors ascending.
 
 The buffer (:func:`window_buffer`) is a TorchRL ``TensorDictReplayBuffer``: a ``LazyTensorStorage`` holding every
 step of the selected episodes (loaded once, hashes verified on that load; ``scratch_dir``: a ``LazyMemmapStorage``
-there instead), a :class:`WindowSampler` that draws windows uniformly with replacement and turns them into
+there instead, which ``tools/bench_train.py`` measures no faster, so training keeps the steps in RAM as before), a :class:`WindowSampler` that draws windows uniformly with replacement and turns them into
 storage rows (B, Tp) + the pad mask, and a storage read (:class:`WindowStorage`) that gathers the obs keys at the
 first To rows of each window only and the action at all Tp (a plain TorchRL read gathers every key at every
 row: with images, 8x the bytes at To=2, Tp=16). ``buffer.sample()`` is one batch TensorDict of batch size [B]:
@@ -111,13 +111,15 @@ class WindowSampler(Sampler):
         n = self.num_windows
         if windows.numel() and (windows.min() < -n or windows.max() >= n):
             raise IndexError(f"window index out of range [0, {n}): {windows.tolist()}")
-        windows = windows % max(n, 1)
-        return self._rows[windows], {keys.PAD_MASK: self._real[windows]}
+        return self._take(windows % max(n, 1))
+
+    def _take(self, windows: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        return self._rows.index_select(0, windows), {keys.PAD_MASK: self._real.index_select(0, windows)}
 
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         if self.num_windows == 0:
             raise RuntimeError("WindowSampler has no window to sample")
-        return self.window_rows(torch.randint(self.num_windows, (batch_size,), generator=self._rng))
+        return self._take(torch.randint(self.num_windows, (batch_size,), generator=self._rng))
 
     def _sampleable_count(self, storage, batch_size: int) -> int:
         return self.num_windows
@@ -154,13 +156,19 @@ class _WindowReads:
     def get(self, index):
         if not (isinstance(index, torch.Tensor) and index.ndim == 2):
             return super().get(index)
-        steps = super().get(slice(None))
-        obs_rows = index[:, : self.obs_horizon]
-        out = {key: steps.get(key)[obs_rows] for key in self.obs_keys}        # (B, To, ...)
-        out[self.action_key] = steps.get(self.action_key)[index]              # (B, Tp, D)
-        out[keys.STEP] = steps.get(keys.STEP)[index]                          # (B, Tp)
-        out[keys.EPISODE] = steps.get(keys.EPISODE)[index[:, 0]]              # (B,)
-        return TensorDict(out, batch_size=index.shape[:1])
+        steps = self._storage     # the sampler's rows lie within the steps written (its tables were built from them)
+        b, tp = index.shape
+        rows, obs_rows = index.reshape(-1), index[:, : self.obs_horizon].reshape(-1)
+
+        def take(key: str, at: torch.Tensor, n: int) -> torch.Tensor:   # index_select: ~2x a fancy index here
+            values = steps.get(key).index_select(0, at)
+            return values.view(b, n, *values.shape[1:])
+
+        out = {key: take(key, obs_rows, self.obs_horizon) for key in self.obs_keys}   # (B, To, ...)
+        out[self.action_key] = take(self.action_key, rows, tp)                      # (B, Tp, D)
+        out[keys.STEP] = take(keys.STEP, rows, tp)                                  # (B, Tp)
+        out[keys.EPISODE] = steps.get(keys.EPISODE).index_select(0, index[:, 0])    # (B,)
+        return TensorDict(out, batch_size=[b])
 
 
 class WindowStorage(_WindowReads, LazyTensorStorage):
