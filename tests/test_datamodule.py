@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from admitdiff import keys
-from admitdiff.data import EpisodeStore, compute_stats
+from admitdiff.data import EpisodeMeta, EpisodeStore, compute_stats
 from admitdiff.errors import UserError
 from admitdiff.training.datamodule import WindowDataModule
 from admitdiff.training.diagnostics import tiny_policy_config
@@ -143,3 +143,38 @@ def test_a_policy_with_other_horizons_rebuilds_the_buffers(root):
     dm.setup("fit")
     assert_batch_is(dm.train_buffer.windows(torch.arange(dm.train_buffer.num_windows)),
                     expected_windows(dm.train_episodes, 2, 8, 4), 2, 8)
+
+
+def _blind_store(path: Path) -> str:
+    """A store imported without a wrench (``dataset import --no-force``: zeros there, and the episodes say so)."""
+    store = EpisodeStore.create(path, TASK)
+    for e in range(3):
+        store.append_episode(make_episode(e, 24), EpisodeMeta(seed=e, success=True, task=TASK,
+                                                              info={"source": {"force": "absent (zeros)"}}))
+    compute_stats(store)
+    return str(path)
+
+
+def test_the_cli_takes_the_windows_from_the_policy_and_refuses_a_force_blind_store(tmp_path, monkeypatch):
+    import yaml
+
+    from admitdiff.training.cli import cli_main
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    root = _blind_store(tmp_path / "blind")
+
+    def experiment(module: str, cfg) -> str:
+        path = tmp_path / f"{module}.yaml"
+        path.write_text(yaml.safe_dump({
+            "run_dir": str(tmp_path / module), "trainer": {"logger": False, "max_steps": 1},
+            "model": {"class_path": f"admitdiff.training.modules.{module}", "init_args": {"policy": cfg.to_dict()}},
+            "data": {"data_root": root, "batch_size": 4}}))              # no obs keys, no horizons: the policy's
+        return str(path)
+
+    dp = cli_main(["-c", experiment("DDPMModule", tiny_policy_config(method="dp", pred_horizon=8,
+                                                                            action_horizon=4))], run=False)
+    assert dp.datamodule.obs_keys == [keys.EE_POS, keys.EE_ROT6D, keys.FINGERS]        # DP observes no force
+    assert (dp.datamodule.pred_horizon, dp.datamodule.action_horizon) == (8, 4)
+    with pytest.raises(UserError, match="without a wrench.*the policy observes 'wrench'") as err:
+        cli_main(["-c", experiment("TeacherModule", tiny_policy_config(sampler="teacher"))], run=False)
+    assert "\n" not in str(err.value)
