@@ -156,7 +156,7 @@ def test_wipe_pressing_matches_contact_forces_admittance_law_and_wipes_markers(e
     K, B = env.executor.config.stiffness[2], env.executor.config.damping[2]
     e = float(td[keys.TRACE_POS_CMD][-1, 2] - td[keys.TRACE_POS_DESIRED][-1, 2])
     f_err = float(td[keys.TRACE_FORCE][-1, 2] - td[keys.TRACE_FORCE_DESIRED][-1, 2])
-    v = float(env.executor.controller.v[0, 2])
+    v = float(env.executor.velocity_m_s[2])
     assert f_err == pytest.approx(K * e + B * v, abs=0.02)
     assert bool(rs._has_gripper_contact)  # robosuite's own contact test agrees
     # robosuite's own marker bookkeeping (its _post_action, 20 Hz) wiped the markers under the pad

@@ -7,7 +7,8 @@ import yaml
 from scipy.optimize import brentq
 
 from admitdiff import keys
-from admitdiff.control.admittance import PAPER_GAINS, AdmittanceConfig
+from admitdiff.control.admittance import AdmittanceConfig
+from test_admittance import PAPER_GAINS  # the paper's gains, written from the paper
 from admitdiff.sim.tasks import door as door_task
 from admitdiff.sim.tasks import draw as draw_task
 from admitdiff.sim.tasks import drawer as drawer_task

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from admitdiff.sim.tasks.base import TaskConfig
 from admitdiff.control.admittance import AdmittanceConfig, rollout
 from admitdiff.control.tuning import (
     ContactModel, ControlTraces, TuneBounds, force_rmse, identify_contact, tune_gains,
@@ -44,7 +45,7 @@ def test_identify_recovers_springs_from_closed_loop_traces():
     p_d[..., 2] = 0.1 - torch.tensor([[0.001], [0.003], [0.002]], dtype=F64) * (1 + torch.cos(4 * t))
     force_d = torch.zeros(B, T, 3, dtype=F64)
     force_d[..., 2] = 8.0
-    cfg = AdmittanceConfig.for_task("wipe")
+    cfg = AdmittanceConfig.from_dict(TaskConfig.load("wipe").admittance)
     p, _, F, _ = rollout(cfg, p_d[:, 0] + torch.tensor([0.0, 0.0, 0.005], dtype=F64), p_d, force_d, truth)
     gen = torch.Generator().manual_seed(0)
     F_noisy = F + 0.3 * torch.randn(F.shape, generator=gen, dtype=F64)
@@ -103,7 +104,7 @@ def _zeta_contact(cfg: AdmittanceConfig, model: ContactModel) -> np.ndarray:
 def test_tuning_lowers_rmse_and_keeps_damping_ratio():
     model = _table()
     traces = _pressing_traces()
-    init = AdmittanceConfig.for_task("door")
+    init = AdmittanceConfig.from_dict(TaskConfig.load("door").admittance)
     tuned, rep = tune_gains(model, traces, init, steps=20, lr=0.1)
     assert rep["rmse_after"] < 0.7 * rep["rmse_before"]
     assert rep["loss_history"][0] == pytest.approx(rep["rmse_before"])

@@ -27,7 +27,7 @@ Desired velocity and acceleration (``p_dot_d``, ``p_ddot_d`` of the admittance l
     ``p_d`` itself away from the paper's interp1d and can overshoot between points.
     Measured (tests/test_admittance.py, drawer gains, 0.1 m/s): mid-segment error 1e-16 m with v_d vs 18 mm
     lag without; a 0.2 m/s reversal at a knot is rounded by 1.6 mm with at most 0.037 m/s velocity change per
-    2 ms step. Since ``acc`` is zero, pass ``a_d=None`` to ``AdmittanceController.step`` (one op cheaper).
+    2 ms step. Since ``acc`` is zero, the compiled twin (``control.admittance_numba``) drops the acceleration term.
     ``ang_vel`` is the analogous world-frame angular velocity of the Slerp (constant within a segment).
 
 Implementation (cost): per segment, the Slerp is precomputed as ``q(alpha) = cos(alpha theta) q_lo +

@@ -102,8 +102,9 @@ class ExecutionEnv(EnvBase):
             obs[k] = Unbounded(shape=(n, 3), dtype=f64)
         self.observation_spec = Composite(obs, shape=())
         r = self.sim.robot
-        low = np.concatenate([r.lo, -np.ones(6), r.finger_range[:, 0], -np.full(3, 200.0)])
-        high = np.concatenate([r.hi, np.ones(6), r.finger_range[:, 1], np.full(3, 200.0)])
+        lo, hi = r.workspace   # the robot contract's box (m, world)
+        low = np.concatenate([lo, -np.ones(6), r.finger_range[:, 0], -np.full(3, 200.0)])
+        high = np.concatenate([hi, np.ones(6), r.finger_range[:, 1], np.full(3, 200.0)])
         self.action_spec = Bounded(low=torch.as_tensor(low), high=torch.as_tensor(high), shape=(keys.ACTION_DIM,),
                                    dtype=f64)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
