@@ -6,7 +6,7 @@ The windows come from the policy config (LeRobot's way: the data follows the pol
 LightningModule the trainer runs (``setup``; the CLI calls :meth:`WindowDataModule.use_policy` before the trainer
 starts). Batches are TensorDicts of batch size [B] (``admitdiff.data.sampler``): the obs keys (B, To, ...),
 ``keys.ACTION`` (B, Tp, 28), ``keys.PAD_MASK`` (B, Tp), ``keys.EPISODE`` (B,), ``keys.STEP`` (B, Tp). A training
-epoch is ceil(windows / B) batches drawn uniformly with replacement from the training buffer
+epoch is ceil(windows / B) batches (split between DDP ranks) drawn uniformly with replacement from the training buffer
 (``torchrl.data.ReplayBufferDataset``: in the training process, or split between DataLoader workers, each reseeded
 from its worker seed); the draws follow ``torch.initial_seed()`` (``seed_everything``): same seed, same batches.
 Validation reads every held-out window once, in order.
@@ -229,10 +229,14 @@ class WindowDataModule(L.LightningDataModule):
         return DataLoader(dataset, batch_size=None, collate_fn=tensordict_collate, **workers, **kw)
 
     def train_dataloader(self) -> DataLoader:
-        seed = torch.initial_seed()
+        """An epoch of ceil(windows / (B x ranks)) batches per rank (as a DistributedSampler splits one); the draws
+        follow ``torch.initial_seed()`` and the rank, so DDP ranks draw different windows."""
+        rank, ranks = (self.trainer.global_rank, self.trainer.world_size) if self.trainer is not None else (0, 1)
+        seed = (torch.initial_seed() + rank) % 2 ** 63
         self.train_buffer.set_rng(torch.Generator().manual_seed(seed))
-        epoch = _Epoch(self.train_buffer, num_batches=math.ceil(self.train_buffer.num_windows / self.batch_size))
-        return self._loader(epoch, generator=torch.Generator().manual_seed(seed))
+        n_batches = math.ceil(self.train_buffer.num_windows / (self.batch_size * ranks))
+        return self._loader(_Epoch(self.train_buffer, num_batches=n_batches),
+                            generator=torch.Generator().manual_seed(seed))
 
     def val_dataloader(self) -> DataLoader | list:
         return self._loader(_InOrder(self.val_buffer, self.batch_size)) if self.val_buffer is not None else []
