@@ -137,3 +137,42 @@ def test_compiled_loop_matches_reference_on_the_drawer(drawer):
     for name, a, b in zip(("force N", "pos_cmd m", "pos m"), traces["compiled"], traces["reference"]):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 if name.endswith(" m") else 1e-6, err_msg=name)
     assert np.abs(traces["compiled"][1] - traces["compiled"][1][0]).max() > 0.02  # it did move
+
+
+@pytest.mark.parametrize("task", list(keys.TASKS))
+def test_compiled_segment_equals_the_stepwise_contract_loop(task, robot_models):
+    """Our sims' one compiled call per policy step (C mj_step, the task's gate, its Python part only when the
+    gate asks) gives the stepwise loop of the contract's calls bit for bit, in both modes, on every task."""
+    from admitdiff.sim.contract import run_segment_stepwise
+
+    sim = TaskSim(task, render=False)
+    cfg = sim.task.cfg.admittance_config()
+    runs = []
+    try:
+        for stepwise in (False, True):
+            sim.reset(seed=5)
+            if stepwise:
+                sim.run_segment = lambda seg, p, v: run_segment_stepwise(sim, seg, p, v)
+            ex = Executor(sim, cfg)
+            rng = np.random.default_rng(3)
+            last, rows = ex.current_point(), []
+            for i in range(8):  # down into contact, a stretch in position mode, then back
+                point = last.copy()
+                point[keys.ACTION_POS] += [0.004, 0.0, -0.012] + rng.normal(0, 0.003, 3)
+                point[keys.ACTION_ROT6D] += rng.normal(0, 0.02, 6)
+                point[keys.ACTION_FINGERS] += rng.normal(0, 0.1, 16)
+                point[keys.ACTION_FORCE] = [0.0, 0.0, 8.0]
+                ex.mode = "position" if i in (4, 5) else "admittance"
+                tr = ex.execute(point)
+                rows.append((tr.force, tr.pos_cmd, tr.pos, [tr.limits[k] for k in keys.LIMIT_NAMES]))
+                last = point
+            runs.append((rows, sim.data.qpos.copy(), sim.data.eq_active.copy(), sim.object_state()))
+    finally:
+        sim.close()
+    (rows_c, *state_c), (rows_s, *state_s) = runs
+    for a, b in zip(rows_c, rows_s):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    for x, y in zip(state_c, state_s):
+        np.testing.assert_array_equal(x, y)
+    assert np.abs(np.concatenate([r[0] for r in rows_c])).max() > 0.5  # it touched something

@@ -88,6 +88,7 @@ from admitdiff import keys
 from admitdiff.control.admittance import AdmittanceConfig
 from admitdiff.envs.base import ExecutionEnv
 from admitdiff.sim import kernels
+from admitdiff.sim.contract import Segment, SegmentResult, run_segment_stepwise
 from admitdiff.sim.executor import Executor
 from admitdiff.sim.robot import WristFT
 
@@ -414,6 +415,10 @@ class RobosuiteSim:
             self._n += 1
             if self._n % self.cfg.task_check_every == 0:
                 env._post_action(action)  # robosuite's own bookkeeping: Wipe wipes markers here
+
+    def run_segment(self, seg: Segment, p: np.ndarray, v: np.ndarray) -> SegmentResult:
+        """The contract's policy step as its plain stepwise loop: robosuite's own physics step is Python."""
+        return run_segment_stepwise(self, seg, p, v)
 
     def success(self) -> bool:
         return bool(self.env._check_success())

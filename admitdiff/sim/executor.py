@@ -12,9 +12,9 @@ demonstrators and teleoperation all call it. It drives any robot of the contract
 (readings, limits and one command call; the robot clamps to its workspace and finger range) and keeps its
 own state: the compliant point p (m) and its velocity (m/s), float64 numpy.
 
-Speed: everything per policy step and per physics step is compiled (``control.admittance_numba``: the
-segment's interpolation, then per substep the force trace + admittance law + limits in one call); per
-physics step the loop makes that call, the robot's one command call and ``sim.step(1)``, no torch.
+Speed: per policy step the executor makes two compiled calls, the segment's interpolation and the sim's
+``run_segment`` (the contract's one call per policy step: law, command and physics for all 50 substeps; our
+MuJoCo sims run them in one compiled loop that calls MuJoCo's C ``mj_step``), no torch.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 from admitdiff import keys
 from admitdiff.control import admittance_numba as anb
 from admitdiff.control.admittance import AdmittanceConfig
-from admitdiff.sim.contract import ExecutionSim
+from admitdiff.sim.contract import FLAG_NAMES, ExecutionSim, Segment
 
 MODES = ("admittance", "position")
 
@@ -104,26 +104,13 @@ class Executor:
         if not np.isfinite(point).all():
             raise ValueError(f"action point contains NaN/inf (first at index {int(np.argmin(np.isfinite(point)))})")
         p_d, v_d, quats, fingers, f_d = self._desired(point)
-
-        sim, r = self.sim, self.sim.robot
-        n = self.substeps
-        tr_f, tr_cmd, tr_pos = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-        flags = np.zeros(3, np.int64)
-        ws = 0
         admit = self.mode == "admittance"
-        p, v, law, dt = self.point_m, self.velocity_m_s, self._law, self.config.dt
-        for k in range(n):
-            f = r.wrench()
-            if not anb.substep(k, admit, p, v, f, f_d, p_d, v_d, law, dt, flags, tr_f, tr_cmd):
-                raise FloatingPointError(f"admittance state became non-finite (F={f[:3]}, p_d={p_d[k]})")
-            ws += r.command(tr_cmd[k], quats[k], fingers[k])
-            tr_cmd[k] = r.target_pos  # after the robot's workspace clamp
-            sim.step(1)
-            tr_pos[k] = r.ee_pos()
+        seg = Segment(p_d, v_d, quats, fingers, f_d, self._law, self.config.dt, admit)
+        out = self.sim.run_segment(seg, self.point_m, self.velocity_m_s)  # the contract's one call per step
         if not admit:  # position mode: the compliant point follows p_d, so a switch to admittance starts there
-            p[:] = p_d[-1]
-            v[:] = 0.0
-        limits = {"deviation_clamped": int(flags[0]), "speed_clamped": int(flags[1]),
-                  "force_limited": int(flags[2]), "workspace_clamped": int(ws)}
+            self.point_m[:] = p_d[-1]
+            self.velocity_m_s[:] = 0.0
+        limits = dict(zip(FLAG_NAMES, (int(x) for x in out.flags)))
         self.last_point = point
-        return StepTrace(force=tr_f, force_desired=f_d, pos_cmd=tr_cmd, pos_desired=p_d, pos=tr_pos, limits=limits)
+        return StepTrace(force=out.force, force_desired=f_d, pos_cmd=out.pos_cmd, pos_desired=p_d, pos=out.pos,
+                         limits=limits)

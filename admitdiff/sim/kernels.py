@@ -9,13 +9,18 @@ from the compiled MjModel (body offsets, hinge axes), so it is the same kinemati
 
 from __future__ import annotations
 
+import ctypes
+import functools
+import glob
+import os
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from numba import njit
+from numba import cfunc, njit, types
 
 from admitdiff import geometry_np as gnp
+from admitdiff.control import admittance_numba as anb
 
 
 @dataclass(frozen=True)
@@ -400,3 +405,106 @@ def control_step(st, body_pos, body_R, joint, axis, site_pos, site_R, dt, iters,
         ctrl[act[j]] = q_cmd[j]
     for j in range(N_FINGERS):
         ctrl[act[N_ARM + j]] = st[FINGERS + j]
+
+
+# ---- one policy step in one compiled call (sim.contract.ExecutionSim.run_segment) -------------------------
+# Between two mj_step calls the Python loop made ~8 calls (reading, law, command, control, filter, hook), each
+# a numba dispatch that unboxes its arrays; together they cost as much as the physics. MuJoCo's C mj_step,
+# called through ctypes from compiled code, gives the same state bit for bit as ``mujoco.mj_step``.
+
+@functools.cache
+def mj_step_c():
+    """MuJoCo's C ``mj_step(const mjModel*, mjData*)`` as a ctypes function of two addresses
+    (``MjModel._address``, ``MjData._address``): callable from compiled code. The library is the one the
+    Python bindings loaded (the file next to ``mujoco/__init__.py``, whatever its version suffix)."""
+    libs = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")))
+    if not libs:
+        raise RuntimeError(f"no libmujoco.so* next to {mujoco.__file__}")
+    f = ctypes.CDLL(libs[0]).mj_step
+    f.argtypes, f.restype = [ctypes.c_size_t, ctypes.c_size_t], None
+    return f
+
+
+# A task's physics gate (``Task.physics_gate``): a C function over the task's state array and the MjData arrays
+# a hook reads (qpos, sensordata, eq_active, xpos, xmat: pointer + size), run after every physics step; it
+# does the hook's per-step arithmetic and returns 1 when the hook's Python part must run now. A C function (not
+# a jitted one) because an address passed in keeps the compiled loop one cached specialization for every task.
+GATE_SIG = types.int64(types.CPointer(types.float64), types.int64, types.CPointer(types.float64), types.int64,
+                       types.CPointer(types.float64), types.int64, types.CPointer(types.uint8), types.int64,
+                       types.CPointer(types.float64), types.CPointer(types.float64), types.int64)
+_GATE_CTYPE = ctypes.CFUNCTYPE(ctypes.c_int64, *([ctypes.c_size_t] * 11))
+
+
+def gate_function(c_func) -> ctypes._CFuncPtr:
+    """The ctypes function of a ``numba.cfunc(GATE_SIG)`` (addresses as integers), for :func:`run_segment`."""
+    return _GATE_CTYPE(c_func.address)
+
+
+@cfunc(GATE_SIG, cache=True)
+def no_gate(st, n_st, qpos, nq, sensordata, nsensor, eq_active, neq, xpos, xmat, nbody):
+    """The gate of a world without a per-step hook: never stops the loop."""
+    return 0
+
+
+@cfunc(GATE_SIG, cache=True)
+def every_step_gate(st, n_st, qpos, nq, sensordata, nsensor, eq_active, neq, xpos, xmat, nbody):
+    """The gate of a hook with no compiled part: its Python part runs after every physics step."""
+    return 1
+
+
+@functools.cache
+def gate_function_none():
+    return gate_function(no_gate)
+
+
+@functools.cache
+def gate_function_every_step():
+    return gate_function(every_step_gate)
+
+
+# run_segment's return codes (besides the next substep)
+SEG_DONE, SEG_GATE, SEG_NONFINITE, SEG_BAD_COMMAND = 0, 1, -1, -2
+
+
+@njit(cache=True)
+def run_segment(mj_step, m_addr, d_addr, gate, gate_st, mjv, k0, admit, law, law_dt, seg, traces, flags,
+                ctl, ft, alpha):
+    """Substeps ``k0``.. of one policy step (``sim.contract.ExecutionSim.run_segment``), each: the filtered
+    force ``ft[7]`` (N, world) -> trace and admittance law (``control.admittance_numba.substep``, state
+    ``seg[5]``, ``seg[6]`` = p, v in place) -> :func:`set_command` (workspace clamp; the trace's commanded point
+    is the clamped target) -> :func:`control_step` -> C ``mj_step`` -> :func:`wrench_update` (alpha: the
+    low-pass factor) -> the task's gate -> the EE position trace.
+
+    ``seg`` = (p_d (n, 3), v_d (3,), quat (n, 4), fingers (n, 16), f_d (n, 3), p, v); ``traces`` = (force,
+    pos_cmd, pos), each (n, 3); ``flags`` (4,) int64 += deviation, speed, force-limit and workspace counts;
+    ``ctl`` / ``ft``: :func:`control_step`'s arguments (dt and iters included) and :func:`wrench_update`'s
+    without alpha, as the robot bound them; ``mjv`` = (qpos, sensordata, eq_active (uint8 view), xpos, xmat).
+    Returns (next substep, code): SEG_DONE after the last substep, SEG_GATE after a substep whose gate asked for
+    the task's Python part, SEG_NONFINITE (the law's state became non-finite at substep ``next``, nothing
+    commanded), SEG_BAD_COMMAND (the command refused)."""
+    p_d, v_d, quat, fingers, f_d, p, v = seg
+    tr_f, tr_cmd, tr_pos = traces
+    st = ctl[0]
+    qpos, sensordata, eq_active, xpos, xmat = mjv
+    filt, ee_pos = ft[7], ctl[9]
+    n = p_d.shape[0]
+    for k in range(k0, n):
+        if not anb.substep(k, admit, p, v, filt, f_d, p_d, v_d, law, law_dt, flags, tr_f, tr_cmd):
+            return k, SEG_NONFINITE
+        hit = set_command(tr_cmd[k], quat[k], fingers[k], st)
+        if hit < 0:
+            return k, SEG_BAD_COMMAND
+        flags[3] += hit
+        for i in range(3):
+            tr_cmd[k, i] = st[TGT_POS + i]
+        control_step(*ctl)
+        mj_step(m_addr, d_addr)
+        wrench_update(ft[0], ft[1], ft[2], ft[3], ft[4], ft[5], ft[6], alpha, ft[7], ft[8])
+        fire = gate(gate_st.ctypes.data, gate_st.size, qpos.ctypes.data, qpos.size, sensordata.ctypes.data,
+                    sensordata.size, eq_active.ctypes.data, eq_active.size, xpos.ctypes.data, xmat.ctypes.data,
+                    xpos.shape[0])
+        for i in range(3):
+            tr_pos[k, i] = ee_pos[i]
+        if fire:
+            return k + 1, SEG_GATE
+    return n, SEG_DONE

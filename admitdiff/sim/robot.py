@@ -119,14 +119,23 @@ class WristFT:
         """Start the filter at the current raw reading."""
         self.filt[:] = self.raw()
 
-    def update(self, dt: float) -> None:
-        """y += a (x − y) with a = ``geometry_np.lowpass_alpha(cutoff_hz, dt)`` (1: no filter). Call once per
-        physics step of ``dt`` s."""
+    def alpha(self, dt: float) -> float:
+        """The low-pass factor a = ``geometry_np.lowpass_alpha(cutoff_hz, dt)`` of one step of ``dt`` s (1: no
+        filter)."""
         last_dt, a = self._alpha_dt
         if dt != last_dt:
             a = 1.0 if self.cutoff_hz is None else lowpass_alpha(self.cutoff_hz, dt)
             self._alpha_dt = (dt, a)
-        kernels.wrench_update(*self._args_in, a, *self._args_out)
+        return a
+
+    def update(self, dt: float) -> None:
+        """y += a (x − y) with a = :meth:`alpha`. Call once per physics step of ``dt`` s."""
+        kernels.wrench_update(*self._args_in, self.alpha(dt), *self._args_out)
+
+    @property
+    def kernel_args(self) -> tuple:
+        """``kernels.wrench_update``'s arguments without alpha, MjData rows bound (for ``kernels.run_segment``)."""
+        return self._args_in + self._args_out
 
     def wrench(self, frame: str = "world") -> np.ndarray:
         """Filtered wrench (6,), in ``frame`` 'world' or 'ee' (the sensor site frame)."""
@@ -344,6 +353,13 @@ class Robot:
         toward the target, DLS IK from the previous joint command, payload feed-forward, actuator targets."""
         kernels.control_step(*self._ctl_args, self._dt if dt is None else dt, self.cfg.ik_iters_per_step,
                              *self._ctl_data)
+
+    def kernel_args(self, dt: float) -> tuple[tuple, tuple, float]:
+        """What ``kernels.run_segment`` runs this robot with, for physics steps of ``dt`` s: the arguments of
+        ``kernels.control_step`` (command state, chain, dt, IK iterations, MjData views), those of
+        ``kernels.wrench_update`` without alpha, and alpha: the compiled twin of :meth:`command`,
+        :meth:`control_step` and :meth:`update_wrench_filter`, over the same arrays."""
+        return (*self._ctl_args, dt, self.cfg.ik_iters_per_step, *self._ctl_data), self.ft.kernel_args, self.ft.alpha(dt)
 
     def step(self, n: int = 1) -> None:
         """Control + physics for n steps (500 Hz each), updating the F/T filter."""

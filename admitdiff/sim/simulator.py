@@ -7,7 +7,9 @@ import time
 import mujoco
 import numpy as np
 
-from admitdiff.sim.robot import Robot, RobotConfig
+from admitdiff.sim import kernels
+from admitdiff.sim.contract import Segment, SegmentResult, new_result, nonfinite_error
+from admitdiff.sim.robot import Robot, RobotConfig, TargetError
 from admitdiff.sim.scene import HOME_ARM_QPOS, HOME_EE_POS, HOME_EE_QUAT, SceneConfig, build_model
 
 
@@ -34,6 +36,48 @@ class RobotSim:
 
     def step(self, n: int = 1) -> None:
         self.robot.step(n)
+
+    def run_segment(self, seg: Segment, p: np.ndarray, v: np.ndarray) -> SegmentResult:
+        """The contract's policy step (``sim.contract.ExecutionSim.run_segment``) in compiled calls
+        (``kernels.run_segment``): one for the whole step, or one more after each physics step whose task
+        gate asks for the hook's Python part (:meth:`_physics_event`)."""
+        m, d, r = self.model, self.data, self.robot
+        ctl, ft, alpha = r.kernel_args(m.opt.timestep)
+        gate, gate_st = self._physics_gate()
+        out = new_result(seg.pos.shape[0])
+        args = (seg.admit, seg.law, seg.law_dt, (seg.pos, seg.vel, seg.quat, seg.fingers, seg.force, p, v),
+                (out.force, out.pos_cmd, out.pos), out.flags, ctl, ft, alpha)
+        head = (kernels.mj_step_c(), m._address, d._address, gate, gate_st, self._mj_views())
+        k = 0
+        while True:
+            k, code = kernels.run_segment(*head, k, *args)
+            if code == kernels.SEG_DONE:
+                return out
+            if code == kernels.SEG_GATE:
+                self._physics_event()
+            elif code == kernels.SEG_NONFINITE:
+                raise nonfinite_error(r.wrench(), seg.pos[k])
+            else:
+                raise TargetError(f"robot command has NaN/inf or a zero quaternion: pos={out.pos_cmd[k].tolist()}, "
+                                  f"quat={seg.quat[k].tolist()}, fingers={seg.fingers[k].tolist()}")
+
+    _views = None
+
+    def _mj_views(self) -> tuple:
+        """(qpos, sensordata, eq_active as uint8, xpos, xmat): the MjData arrays a task gate reads (bound once)."""
+        if self._views is None:
+            d = self.data
+            self._views = (d.qpos, d.sensordata, d.eq_active.view(np.uint8), d.xpos, d.xmat)
+        return self._views
+
+    _NO_STATE = np.zeros(1)
+
+    def _physics_gate(self) -> tuple:
+        """(gate C function, its state array) run after every physics step of ``run_segment``: none here."""
+        return kernels.gate_function_none(), self._NO_STATE
+
+    def _physics_event(self) -> None:
+        """The Python part of the per-step hook, when the gate asked for it: none here."""
 
     def render(self) -> dict[str, np.ndarray]:
         if self.cameras is None:

@@ -24,6 +24,7 @@ import yaml
 
 from admitdiff import keys
 from admitdiff.errors import UserError, one_line
+from admitdiff.sim import kernels
 from admitdiff.sim.robot import RobotConfig
 from admitdiff.sim.scene import SceneConfig
 from admitdiff.sim.simulator import RobotSim
@@ -133,6 +134,16 @@ class Task(ABC):
     def physics_hook(self, sim: "TaskSim") -> None:
         """Called after every physics step (500 Hz). Keep it cheap."""
 
+    def physics_gate(self, sim: "TaskSim") -> tuple | None:
+        """The hook's compiled part, for ``TaskSim.run_segment``'s compiled loop: (gate, state), a
+        ``sim.kernels.gate_function`` doing the hook's per-step arithmetic on ``state`` (float64 array) and the
+        MjData arrays, returning 1 when :meth:`physics_event` must run now. ``physics_hook`` is that gate then
+        that event, so both paths compute the same. None: the hook (if any) runs whole after every step."""
+        return None
+
+    def physics_event(self, sim: "TaskSim") -> None:
+        """The hook's Python part, run after a physics step whose gate (:meth:`physics_gate`) returned 1."""
+
     @abstractmethod
     def object_state(self, sim: "TaskSim") -> np.ndarray:
         """(object_state_dim,) low-dimensional object state (visible quantities only)."""
@@ -190,6 +201,21 @@ class TaskSim(RobotSim):
             mujoco.mj_step(m, d)
             r.update_wrench_filter(dt)
             hook(self)
+
+    def _physics_gate(self) -> tuple:
+        """The task's gate; a task without a hook needs none, a hook without a gate runs after every step."""
+        t = self.task
+        gate = t.physics_gate(self)
+        if gate is not None:
+            self._event = t.physics_event
+            return gate
+        if type(t).physics_hook is Task.physics_hook:
+            return super()._physics_gate()
+        self._event = t.physics_hook
+        return kernels.gate_function_every_step(), self._NO_STATE
+
+    def _physics_event(self) -> None:
+        self._event(self)
 
     def reset(self, seed: int | None = None, rng: np.random.Generator | None = None) -> dict[str, float]:
         rng = rng if rng is not None else np.random.default_rng(seed)

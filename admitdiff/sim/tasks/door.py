@@ -34,7 +34,9 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+from numba import carray, cfunc, njit
 
+from admitdiff.sim import kernels
 from admitdiff.sim.tasks.base import Task, TaskConfig, register
 
 # Fixed design values (conf/task/door.yaml ``params``): name -> (lower bound exclusive, meaning/unit)
@@ -214,12 +216,19 @@ class DoorTask(Task):
         return params
 
     def physics_hook(self, sim) -> None:
-        d = sim.data
-        if d.eq_active[self.latch]:
-            if d.qpos[self.handle_qadr] >= self._unlatch:
-                d.eq_active[self.latch] = 0
-        elif d.qpos[self.hinge_qadr] < self._relatch and d.qpos[self.handle_qadr] < self._unlatch:
-            d.eq_active[self.latch] = 1
+        _latch(sim.data.qpos, sim.data.eq_active.view(np.uint8), self._gate_state())
+
+    def physics_gate(self, sim):
+        """The whole hook is compiled (:func:`_latch`): no Python part."""
+        return _LATCH_GATE, self._gate_state()
+
+    def _gate_state(self) -> np.ndarray:
+        """[latch equality id, handle qpos adr, hinge qpos adr, unlatch rad, relatch rad] for :func:`_latch`."""
+        st = getattr(self, "_latch_st", None)
+        if st is None:
+            st = self._latch_st = np.array([self.latch, self.handle_qadr, self.hinge_qadr, self._unlatch,
+                                            self._relatch], np.float64)
+        return st
 
     def object_state(self, sim) -> np.ndarray:
         s = np.empty(OBJECT_STATE_DIM)
@@ -240,3 +249,24 @@ class DoorTask(Task):
 
     def success(self, sim) -> bool:
         return self.hinge_angle(sim) >= self.p["success_hinge_rad"]
+
+
+@njit(cache=True)
+def _latch(qpos, eq_active, st):
+    """The spring latch (module docstring) after one physics step; ``st`` of ``Door._gate_state``. Returns 0:
+    the hook has no Python part."""
+    latch, handle, hinge = int(st[0]), int(st[1]), int(st[2])
+    if eq_active[latch]:
+        if qpos[handle] >= st[3]:
+            eq_active[latch] = 0
+    elif qpos[hinge] < st[4] and qpos[handle] < st[3]:
+        eq_active[latch] = 1
+    return 0
+
+
+@cfunc(kernels.GATE_SIG, cache=True)
+def _latch_c(st, n_st, qpos, nq, sensordata, nsensor, eq_active, neq, xpos, xmat, nbody):
+    return _latch(carray(qpos, nq), carray(eq_active, neq), carray(st, n_st))
+
+
+_LATCH_GATE = kernels.gate_function(_latch_c)

@@ -29,8 +29,10 @@ import math
 
 import mujoco
 import numpy as np
+from numba import carray, cfunc, njit
 
 from admitdiff import geometry_np as gnp
+from admitdiff.sim import kernels
 from admitdiff.sim.tasks import tools
 from admitdiff.sim.tasks.base import Task, TaskConfig, register
 
@@ -183,6 +185,7 @@ class DrawTask(Task):
         self.shape = SHAPES[0]
         self._band = (self.p["ink_force_min_n"], self.p["ink_force_max_n"])
         self._r2 = self.p["ink_radius_m"] ** 2
+        self._tip_st()[:_FILT] = (self.touch, self._alpha, self._alpha_ink, *self._band, self.p["break_force_n"])
 
     # ------------------------------------------------------------------ episode
     def reset(self, sim, rng: np.random.Generator) -> dict[str, float]:
@@ -221,21 +224,32 @@ class DrawTask(Task):
         return params
 
     def physics_hook(self, sim) -> None:
-        f = sim.data.sensordata[self.touch]
-        if f <= 0.0 and self.tip_force_filtered < 1e-3 and self.tip_force_ink < 1e-3:
-            return
-        # Felt responds to pressure held for a while, not to a 2 ms contact impulse (the caged marker rattles a
-        # little as it drags, and touching down is an impact): ink flows while the force low-passed at
-        # INK_FILTER_HZ (the F/T sensor's 20 Hz) is inside the band; the tip breaks when the force low-passed at
-        # BREAK_FILTER_HZ (first order, time constant 32 ms) exceeds break_force_n.
-        self.tip_force_ink += self._alpha_ink * (f - self.tip_force_ink)
-        self.tip_force_filtered += self._alpha * (f - self.tip_force_filtered)
-        if self.tip_force_filtered > self.max_tip_force:
-            self.max_tip_force = float(self.tip_force_filtered)
-            if self.max_tip_force > self.p["break_force_n"]:
-                self.broken = True
-        if self._band[0] <= self.tip_force_ink <= self._band[1]:
-            self._ink(sim)
+        if _tip_filters(sim.data.sensordata, self._tip_st()):
+            self.physics_event(sim)
+
+    def physics_gate(self, sim):
+        """The tip's filters and break are compiled (:func:`_tip_filters`); inking runs in Python in the band."""
+        return _TIP_GATE, self._tip_st()
+
+    def physics_event(self, sim) -> None:
+        self._ink(sim)
+
+    def _tip_st(self) -> np.ndarray:
+        """The gate's state: [touch adr, break alpha, ink alpha, band low N, band high N, break force N | the
+        break-filtered force N, the ink-filtered force N, its maximum N, broken]; the attributes below view it."""
+        st = self.__dict__.get("_tip_state")
+        if st is None:
+            st = self._tip_state = np.zeros(_BROKEN + 1)
+        return st
+
+    tip_force_filtered = property(lambda self: float(self._tip_st()[_FILT]),
+                                  lambda self, x: self._tip_st().__setitem__(_FILT, x))
+    tip_force_ink = property(lambda self: float(self._tip_st()[_INK]),
+                             lambda self, x: self._tip_st().__setitem__(_INK, x))
+    max_tip_force = property(lambda self: float(self._tip_st()[_MAX]),
+                             lambda self, x: self._tip_st().__setitem__(_MAX, x))
+    broken = property(lambda self: bool(self._tip_st()[_BROKEN]),
+                      lambda self, x: self._tip_st().__setitem__(_BROKEN, float(bool(x))))
 
     def _ink(self, sim) -> None:
         tip = self.tip_position(sim)
@@ -276,3 +290,34 @@ class DrawTask(Task):
         if self.broken:
             return f"broken tip: pressed with {self.max_tip_force:.1f} N > {self.p['break_force_n']:.0f} N"
         return None
+
+
+_FILT, _INK, _MAX, _BROKEN = 6, 7, 8, 9   # the mutable part of Draw._tip_st
+
+
+@njit(cache=True)
+def _tip_filters(sensordata, st):
+    """One physics step of the tip's filters and break (``st`` of ``Draw._tip_st``); 1 while ink flows.
+
+    Felt responds to pressure held for a while, not to a 2 ms contact impulse (the caged marker rattles a little
+    as it drags, and touching down is an impact): ink flows while the force low-passed at INK_FILTER_HZ (the F/T
+    sensor's 20 Hz) is inside the band; the tip breaks when the force low-passed at BREAK_FILTER_HZ (first
+    order, time constant 32 ms) exceeds break_force_n."""
+    f = sensordata[int(st[0])]
+    if f <= 0.0 and st[_FILT] < 1e-3 and st[_INK] < 1e-3:
+        return 0
+    st[_INK] += st[2] * (f - st[_INK])
+    st[_FILT] += st[1] * (f - st[_FILT])
+    if st[_FILT] > st[_MAX]:
+        st[_MAX] = st[_FILT]
+        if st[_MAX] > st[5]:
+            st[_BROKEN] = 1.0
+    return 1 if st[3] <= st[_INK] <= st[4] else 0
+
+
+@cfunc(kernels.GATE_SIG, cache=True)
+def _tip_filters_c(st, n_st, qpos, nq, sensordata, nsensor, eq_active, neq, xpos, xmat, nbody):
+    return _tip_filters(carray(sensordata, nsensor), carray(st, n_st))
+
+
+_TIP_GATE = kernels.gate_function(_tip_filters_c)

@@ -34,8 +34,10 @@ from collections import deque
 
 import mujoco
 import numpy as np
+from numba import carray, cfunc, njit
 
 from admitdiff import geometry_np as gnp
+from admitdiff.sim import kernels
 from admitdiff.sim.tasks import tools
 from admitdiff.sim.tasks.base import Task, TaskConfig, register
 
@@ -137,7 +139,7 @@ class InsertionTask(Task):
         self._reset_jam()
 
     def _reset_jam(self) -> None:
-        self._k = 0
+        self._tick = np.array([0.0, _JAM_EVERY])   # [physics steps so far, steps between checks]: _jam_tick
         self._window: deque[tuple[bool, float]] = deque(maxlen=self._jam_steps)   # (above the force?, depth m)
         self.jammed = False
         self.max_contact_force = 0.0
@@ -166,9 +168,14 @@ class InsertionTask(Task):
         return params
 
     def physics_hook(self, sim) -> None:
-        self._k += 1
-        if self._k % _JAM_EVERY:
-            return
+        if _jam_tick(self._tick):
+            self.physics_event(sim)
+
+    def physics_gate(self, sim):
+        """The step count is compiled (:func:`_jam_tick`); the jam check runs in Python every _JAM_EVERY steps."""
+        return _JAM_GATE, self._tick
+
+    def physics_event(self, sim) -> None:
         f = tools.contact_force_between(sim.model, sim.data, self.plug_body, self.socket_geoms)
         self.max_contact_force = max(self.max_contact_force, f)
         seated = self.success(sim)                                   # pressing a seated plug is not a jam
@@ -223,3 +230,18 @@ class InsertionTask(Task):
             return (f"jam: the plug pressed on the socket with > {self.p['jam_force_n']:.0f} N for "
                     f"{self.p['jam_time_s']:.1f} s without going in")
         return None
+
+
+@njit(cache=True)
+def _jam_tick(st):
+    """Count one physics step in ``st[0]``; 1 on every ``st[1]``-th (the jam check's 20 Hz)."""
+    st[0] += 1.0
+    return 1 if st[0] % st[1] == 0.0 else 0
+
+
+@cfunc(kernels.GATE_SIG, cache=True)
+def _jam_tick_c(st, n_st, qpos, nq, sensordata, nsensor, eq_active, neq, xpos, xmat, nbody):
+    return _jam_tick(carray(st, n_st))
+
+
+_JAM_GATE = kernels.gate_function(_jam_tick_c)

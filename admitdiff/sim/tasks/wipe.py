@@ -29,8 +29,10 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+from numba import carray, cfunc, njit
 
 from admitdiff import geometry_np as gnp
+from admitdiff.sim import kernels
 from admitdiff.sim.tasks import tools
 from admitdiff.sim.tasks.base import Task, TaskConfig, register
 
@@ -132,7 +134,10 @@ class WipeTask(Task):
         self._ink_rgba = np.array(_INK)
         self._thr = 0.25 * self.p["erase_force_n"]
         self._alpha = gnp.lowpass_alpha(ERASE_FILTER_HZ, m.opt.timestep)
-        self.quadrant_force_filtered = np.zeros(4)      # N, low-passed touch reading per pad quadrant
+        # the gate's state (_erase_filter): [touch adr, alpha, threshold N, the 4 quadrants' low-passed force N]
+        self._gate_st = np.zeros(3 + 4)
+        self._gate_st[:3] = self._t0, self._alpha, self._thr
+        self.quadrant_force_filtered = self._gate_st[3:]      # N, low-passed touch reading per pad quadrant
         self._half = 0.5 * np.array(self.p["pad_size_m"][:2])
         self.erased = np.zeros(self.n_cells, bool)
         self.cells_world = np.zeros((self.n_cells, 2))
@@ -160,16 +165,15 @@ class WipeTask(Task):
         return params
 
     def physics_hook(self, sim) -> None:
-        # Judged on the quadrant forces low-passed at ERASE_FILTER_HZ (the F/T sensor's 20 Hz), not on the raw
-        # 500 Hz touch readings: a rattling pad's contact impulses neither erase nor stop erasing on their own.
-        f = sim.data.sensordata[self._t0:self._t0 + 4]
-        fq = self.quadrant_force_filtered
-        if f.max() <= 0.0 and fq.max() < 1e-3:          # no contact and nothing left to decay: most steps
-            return
-        fq += self._alpha * (f - fq)
-        if fq.max() < self._thr:
-            return
-        self._erase(sim, fq >= self._thr)
+        if _erase_filter(sim.data.sensordata, self._gate_st):
+            self.physics_event(sim)
+
+    def physics_gate(self, sim):
+        """The quadrant filter is compiled (:func:`_erase_filter`); erasing runs in Python while pressed."""
+        return _ERASE_GATE, self._gate_st
+
+    def physics_event(self, sim) -> None:
+        self._erase(sim, self.quadrant_force_filtered >= self._thr)
 
     def _erase(self, sim, pressed: np.ndarray) -> None:
         d = sim.data
@@ -208,3 +212,30 @@ class WipeTask(Task):
 
     def success(self, sim) -> bool:
         return self.erased_fraction() >= self.p["erased_fraction"]
+
+
+@njit(cache=True)
+def _erase_filter(sensordata, st):
+    """One physics step of the quadrant filter (``st`` of ``Wipe.bind``); 1 when a quadrant presses hard enough
+    to erase. Judged on the quadrant forces low-passed at ERASE_FILTER_HZ (the F/T sensor's 20 Hz), not on the
+    raw 500 Hz touch readings: a rattling pad's contact impulses neither erase nor stop erasing on their own."""
+    t0 = int(st[0])
+    f_max, fq_max = -np.inf, -np.inf
+    for i in range(4):
+        f_max = max(f_max, sensordata[t0 + i])
+        fq_max = max(fq_max, st[3 + i])
+    if f_max <= 0.0 and fq_max < 1e-3:          # no contact and nothing left to decay: most steps
+        return 0
+    fq_max = -np.inf
+    for i in range(4):
+        st[3 + i] += st[1] * (sensordata[t0 + i] - st[3 + i])
+        fq_max = max(fq_max, st[3 + i])
+    return 0 if fq_max < st[2] else 1
+
+
+@cfunc(kernels.GATE_SIG, cache=True)
+def _erase_filter_c(st, n_st, qpos, nq, sensordata, nsensor, eq_active, neq, xpos, xmat, nbody):
+    return _erase_filter(carray(sensordata, nsensor), carray(st, n_st))
+
+
+_ERASE_GATE = kernels.gate_function(_erase_filter_c)
