@@ -29,11 +29,11 @@ from admitdiff.progress import Stage, StudyProgress, quiet_third_party, stage_we
 
 # training runs: name -> (experiment file suffix, needs force obs, teacher run it distills from)
 TRAININGS = {
-    "admitdiff_teacher": ("admitdiff_teacher", True, None),
-    "admitdiff_student": ("admitdiff_student", True, "admitdiff_teacher"),
-    "dp": ("dp", False, None),
-    "cp_teacher": ("cp_teacher", False, None),
-    "cp_student": ("cp_student", False, "cp_teacher"),
+    "admitdiff_teacher": ("admitdiff_teacher", None),
+    "admitdiff_student": ("admitdiff_student", "admitdiff_teacher"),
+    "dp": ("dp", None),
+    "cp_teacher": ("cp_teacher", None),
+    "cp_student": ("cp_student", "cp_teacher"),
 }
 # evaluation cells: method -> (training run whose export is evaluated, execution mode)
 EVALS = {
@@ -109,7 +109,7 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
     """LightningCLI arguments for one training run of a study (on top of conf/experiment/<task>_<run>.yaml)."""
     from admitdiff.sim.tasks.base import CONF_DIR, task_class
 
-    suffix, _, teacher = TRAININGS[run]   # the data's obs keys and horizons are the policy's (WindowDataModule)
+    suffix, teacher = TRAININGS[run]   # the data's obs keys and horizons are the policy's (WindowDataModule)
     obs_dim = task_class(task).object_state_dim
     args = ["fit", "-c", str(CONF_DIR.parent / "experiment" / f"{task}_{suffix}.yaml"), "--run_dir", str(run_dir),
             "--data.data_root", str(store), "--data.batch_size", str(preset.batch_size),

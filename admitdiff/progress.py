@@ -106,5 +106,5 @@ def quiet_third_party() -> None:
 
     for pattern in _QUIET_WARNINGS:
         warnings.filterwarnings("ignore", message=pattern)
-    for name in ("lightning.pytorch", "lightning.fabric", "lightning"):
+    for name in ("lightning.pytorch", "lightning.fabric", "lightning", "torchrl"):   # torchrl: storage info lines
         logging.getLogger(name).setLevel(logging.WARNING)

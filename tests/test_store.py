@@ -344,37 +344,3 @@ def test_two_processes_append_to_one_store(tmp_path):
         assert_td_equal(store.episode(i).exclude(keys.EPISODE, keys.STEP), make_episode(seed, 4 + seed))
 
 
-# ---- TorchRL replay buffer ---------------------------------------------------------------------------------
-
-def test_replay_buffer_slices_stay_inside_episodes(tmp_path):
-    store = _filled_store(tmp_path / "s", n=4, n_steps=6, failed=(2,))
-    rb = store.as_replay_buffer(batch_size=12, slice_len=4, select=[keys.ACTION, keys.EE_POS])
-    assert len(rb) == 6 + 7 + 9   # successful episodes 0, 1, 3
-    torch.manual_seed(0)
-    for _ in range(5):
-        batch = rb.sample()
-        assert batch.batch_size == torch.Size([3, 4])
-        ep, step = batch[keys.EPISODE], batch[keys.STEP]
-        assert (ep != 2).all()
-        assert (ep == ep[:, :1]).all(), "a slice crossed an episode boundary"
-        assert (step[:, 1:] - step[:, :-1] == 1).all()
-        # the stored values encode (episode, step): they must match the ids the buffer reports
-        assert torch.equal(batch[keys.ACTION][..., 0], (100 * ep + step).float())
-        assert torch.equal(batch[keys.EE_POS][..., 2], (100 * ep + step + 2000).float())
-
-    flat = store.as_replay_buffer(batch_size=16, include_failed=True)
-    batch = flat.sample()
-    assert batch.batch_size == torch.Size([16]) and len(flat) == 6 + 7 + 8 + 9
-    assert torch.equal(batch[keys.ACTION][:, 0], (100 * batch[keys.EPISODE] + batch[keys.STEP]).float())
-    assert batch[keys.IMAGE_GLOBAL].dtype == torch.uint8
-
-
-def test_replay_buffer_on_memmap_storage(tmp_path):
-    store = _filled_store(tmp_path / "s", n=2)
-    rb = store.as_replay_buffer(batch_size=8, slice_len=2, scratch_dir=tmp_path / "rb")
-    batch = rb.sample()
-    assert batch.batch_size == torch.Size([4, 2])
-    assert torch.equal(batch["pos_cmd"][..., 0], (100 * batch[keys.EPISODE] + batch[keys.STEP]).float() + 0.5)
-    assert any((tmp_path / "rb").rglob("*.memmap"))
-    with pytest.raises(ValueError, match="multiple of slice_len"):
-        store.as_replay_buffer(batch_size=7, slice_len=2)

@@ -29,7 +29,7 @@ from pathlib import Path
 import lightning as L
 import torch
 
-from admitdiff.data.synthetic import LOWDIM_KEYS, make_store
+from admitdiff.data.synthetic import make_store
 from admitdiff.training.datamodule import WindowDataModule
 from admitdiff.training.diagnostics import (distillation_gap, fixed_loader, module_loss, sampled_mse,
                                            tiny_policy_config)
@@ -67,15 +67,16 @@ def main() -> None:
 
     tmp = Path(tempfile.mkdtemp(prefix="distill_tiny_"))
     make_store(tmp / "drawer", n_episodes=4, n_steps=24)
-    dm = WindowDataModule(str(tmp / "drawer"), LOWDIM_KEYS, batch_size=16, val_fraction=0.25)
-    dm.setup("fit")
-    n = len(dm.train_set)
-    windows = list(range(0, n, n // 4))[:4]                  # 4 windows of the training split
     cfg = tiny_policy_config(sampler="teacher")               # the tests' CPU-sized low-dim policy
+    dm = WindowDataModule(str(tmp / "drawer"), batch_size=16, val_fraction=0.25)
+    dm.use_policy(cfg)                                        # the windows of the policy
+    dm.setup("fit")
+    n = dm.train_buffer.num_windows
+    windows = list(range(0, n, n // 4))[:4]                  # 4 windows of the training split
     optim = OptimConfig(lr=args.lr, warmup_steps=10)
 
     torch.manual_seed(args.seed)
-    t_batch = dm.train_set.get_batch(windows * 16)           # (64,) windows
+    t_batch = dm.train_buffer.windows(torch.tensor(windows * 16))           # (64,) windows
     teacher = TeacherModule(cfg, optim=optim)
     teacher.fit_stats(dm.stats)
     t_before = module_loss(teacher, t_batch)
@@ -87,7 +88,7 @@ def main() -> None:
     export = teacher.export(tmp / "teacher_export")
 
     torch.manual_seed(args.seed)
-    s_batch = dm.train_set.get_batch(windows * 4)            # (16,): the student step costs ~4 network passes
+    s_batch = dm.train_buffer.windows(torch.tensor(windows * 4))            # (16,): the student step costs ~4 network passes
     student = StudentModule(str(export), optim=optim)
     student.fit_stats(dm.stats)
     rows = [_student_row(student, s_batch, 0, t0)]

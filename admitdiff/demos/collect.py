@@ -9,7 +9,7 @@ Workers are processes, each with its own simulator, writing to the same store (t
 manifest updates with a file lock).
 
 Failed demonstrations are KEPT and marked (``success=False`` in their metadata) by default: training
-drops them (``WindowDataset(include_failed=False)``), analysis can still see them. ``--drop-failed``
+drops them (``data.sampler.window_buffer(include_failed=False)``), analysis can still see them. ``--drop-failed``
 does not store them at all.
 
 Evaluation seeds start at ``EVAL_SEED_BASE`` so that no evaluation seed occurs in the training data.
