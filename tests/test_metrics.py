@@ -69,3 +69,87 @@ def test_episode_metrics_modes():
     assert m.tracking_rmse_n == pytest.approx(1.0) and m.latency_ms_p50 == pytest.approx(2.0)
     mp = episode_metrics(success=False, duration_s=1.0, force=f, force_desired=fd, pos=pos, dt=dt, mode="position")
     assert math.isnan(mp.tracking_rmse_n) and mp.force_mean_n == pytest.approx(5.0)
+
+
+# ---- issue 23: steady pull, chatter, force-limit hits, hand-over steps --------------------------------------
+from admitdiff.evaluation.metrics import (chatter_power, handover_steps, high_frequency_power, limit_hits,  # noqa: E402
+                                          runs, steady_mask)
+
+DT = 0.002
+
+
+def test_high_frequency_power_of_sinusoids_is_half_the_squared_amplitude():
+    """A 25 Hz component of amplitude 2 N (power 2^2 / 2 = 2 N^2) under a 1 Hz 5 N swing and a ramp: only the
+    25 Hz part lies above 5 Hz. On three axes with 25 / 40 / 60 Hz of amplitudes 2 / 1 / 0.5 N: 2 + 0.5 + 0.125."""
+    t = np.arange(2000) * DT                                    # 4 s
+    low = 5.0 * np.sin(2 * np.pi * 1.0 * t) + 3.0 * t           # below the cut-off (the ramp is detrended)
+    x = low + 2.0 * np.sin(2 * np.pi * 25.0 * t + 0.3)
+    assert high_frequency_power(x, DT) == pytest.approx(2.0, rel=0.02)
+    assert high_frequency_power(low, DT) < 0.01
+    f3 = np.stack([low + 2.0 * np.sin(2 * np.pi * 25 * t), 1.0 * np.sin(2 * np.pi * 40 * t),
+                   4.0 + 0.5 * np.cos(2 * np.pi * 60 * t)], axis=1)
+    assert high_frequency_power(f3, DT) == pytest.approx(2.0 + 0.5 + 0.125, rel=0.02)
+    assert math.isnan(high_frequency_power(x[:100], DT))        # shorter than one 0.5 s window
+
+
+def test_chatter_power_only_counts_contact_runs():
+    """Free space (0 N) then 3 s of contact at 5 N with a 20 Hz 3 N chatter (4.5 N^2); a 0.05 s dip of the force
+    under the contact threshold inside the contact does not split the run."""
+    t = np.arange(2500) * DT
+    f = np.zeros((2500, 3))
+    c = t >= 2.0
+    f[c, 0] = 5.0 + 3.0 * np.sin(2 * np.pi * 20.0 * t[c])
+    f[~c, 1] = 0.5 * np.sin(2 * np.pi * 30.0 * t[~c])           # under 1 N: free space, not chatter
+    assert chatter_power(f, DT) == pytest.approx(4.5, rel=0.03)
+    assert math.isnan(chatter_power(np.zeros((500, 3)), DT))
+    m = np.zeros(100, bool)
+    m[10:20] = m[22:40] = m[60:62] = True
+    assert runs(m) == [(10, 20), (22, 40), (60, 62)]
+    assert runs(m, min_len=5, max_gap=2) == [(10, 40)]
+
+
+def test_steady_rmse_counts_the_moving_samples_after_the_transient():
+    """Contact and motion from sample 100; the first 0.5 s (250 samples) are the transient (error 10 N), then
+    samples 350-999 carry a known error of 0.6 N on x and 0.8 N on z (RMSE 1.0 N); the object then stops (error
+    5 N, not steady). A 0.04 s stutter of the motion does not restart the transient; a short twitch of the
+    object during the approach (samples 20-44, in contact) is all transient."""
+    n = 1500
+    fd = np.zeros((n, 3)); fd[100:, 0] = 4.0
+    f = fd.copy()
+    f[100:350, 2] += 10.0
+    f[350:1000] += [0.6, 0.0, 0.8]
+    f[1000:, 0] += 5.0
+    moving = np.zeros(n, bool); moving[100:1000] = True
+    moving[600:620] = False                                     # stutter: 20 samples, kept out, no new transient
+    f[20:45, 2] = 3.0; moving[20:45] = True                     # twitch while touching, 0.11 s before the pull
+    m = steady_mask(f, DT, moving)
+    assert m.sum() == 630 and not m[610] and m[620]
+    moving[600:620] = True
+    m = steady_mask(f, DT, moving)
+    assert m.sum() == 650 and m[350] and not m[349] and not m[1000]
+    assert tracking_rmse(f, fd, m)["rmse_n"] == pytest.approx(1.0)
+    em = episode_metrics(success=True, duration_s=3.0, force=f, force_desired=fd, pos=np.zeros((n, 3)), dt=DT,
+                         moving=moving)
+    assert em.steady_rmse_n == pytest.approx(1.0) and em.steady_fraction == pytest.approx(650 / n)
+    assert em.tracking_rmse_n > 2.0                              # the all-contact RMSE includes the transient
+
+
+def test_handover_steps_and_limit_hits():
+    """Chunks of 4 points moving 1 mm per point along x, each chunk 5 mm off the straight line along y: the
+    inside steps are 1 mm, the hand-over steps sqrt(1 + 25) mm."""
+    t = np.arange(16)
+    p = np.stack([1e-3 * t, 5e-3 * (t // 4), np.zeros(16)], axis=1)
+    h = handover_steps(p, 4)
+    assert h["n_handover"] == 3 and h["n_inside"] == 12
+    assert h["inside"] == pytest.approx(1e-3) and h["handover"] == pytest.approx(math.sqrt(26) * 1e-3)
+    assert h["handover_axis"] == pytest.approx([1e-3, 5e-3, 0.0]) and h["ratio"] == pytest.approx(math.sqrt(26))
+    only_late = handover_steps(p, 4, mask=t >= 8)
+    assert only_late["n_handover"] == 2 and only_late["n_inside"] == 6
+    counts = np.array([[0, 3, 2, 0], [1, 0, 5, 0]])
+    assert limit_hits(counts, ("a", "b", "c", "d")) == {"a": 1, "b": 3, "c": 7, "d": 0}
+    pts = np.zeros((16, 28)); pts[:, :3] = p
+    force = np.ones((16 * 50, 3)) * 2.0                         # all in contact
+    em = episode_metrics(success=True, duration_s=1.6, force=force, force_desired=force, pos=np.zeros((800, 3)),
+                         dt=DT, points=pts, chunk_len=4, force_limited=counts[:, 2])
+    assert em.handover_pd_m == pytest.approx(math.sqrt(26) * 1e-3) and em.inside_fd_n == 0.0
+    assert em.force_limit_hits == 7

@@ -12,7 +12,9 @@ def _run(root, task, method, successes, trials, force_level, write_rows=None):
     for s in range(trials):
         rows.append(dict(seed=1000 + s, success=s < successes, duration_s=3.0, contact_fraction=0.5,
                          force_mean_n=force_level, force_std_n=1.0, force_peak_n=2 * force_level,
-                         tracking_rmse_n=0.8, jerk_rms=1.0, latency_ms_p50=2.0))
+                         tracking_rmse_n=0.8, jerk_rms=1.0, latency_ms_p50=2.0, steady_rmse_n=0.5 + 0.1 * (s % 2),
+                         chatter_n2=force_level / 2, force_limit_hits=3.0, handover_pd_m=0.004, inside_pd_m=0.001,
+                         handover_fd_n=2.0, inside_fd_n=0.25))
         n = 400
         f = np.zeros((n, 3))
         f[100:, 0] = force_level + rng.normal(0, 0.3, n - 100)
@@ -43,6 +45,25 @@ def test_report_builds_every_plot_and_flags_partial_results(tmp_path):
     assert "episodes.csv: missing" in text
     # AdmitDiff 4 N vs the baselines' mean of 9 and 8 N -> 1 - 4/8.5 = 52.9 % reduction: meets the 40 % goal
     assert "52.9%" in text and "meets the 40% goal" in text
+    # the tracking table: steady RMSE the mean of 0.5 and 0.6 N, chatter force_level / 2, steps in mm and N
+    assert "| Dragging | AdmitDiff (ours) | 0.80 | 0.55 | 2.00 | 3 | 4.00 / 1.00 | 2.00 / 0.25 |" in text
+
+
+def test_report_reads_results_written_before_the_tracking_columns(tmp_path):
+    """An episodes.csv without the issue-23 columns still reports: those cells read '–'."""
+    import csv
+
+    res = tmp_path / "old"
+    _run(res, "drawer", "admitdiff", 2, 2, 4.0)
+    rows = list(csv.DictReader(open(res / "episodes.csv")))
+    old = ("seed", "success", "duration_s", "contact_fraction", "force_mean_n", "force_std_n", "force_peak_n",
+           "tracking_rmse_n", "jerk_rms", "latency_ms_p50")
+    with open(res / "episodes.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=old, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    text = build_report([res], tmp_path / "rep").read_text()
+    assert "| Dragging | AdmitDiff (ours) | 0.80 | – | – | – | – / – | – / – |" in text
 
 
 def test_report_markdown_copies_media_and_links_them_from_elsewhere(tmp_path):

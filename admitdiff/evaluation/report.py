@@ -2,6 +2,8 @@
 
 - success-rate table per task and method (the paper's Table II) with Wilson 95 % intervals;
 - contact-force box plot per task and method (the paper's Fig. of contact force mean/std);
+- force tracking per task and method: RMSE over all contact and over the steady pull, chatter (power
+  above 5 Hz), force-limit hits, chunk hand-over steps of p_d and F_d (``evaluation.metrics``);
 - force tracking on ``drawer``: desired chunk points (10 Hz), interpolated desired (500 Hz), measured;
 - door-opening contact force mean and std over normalized episode time;
 - rollout video links;
@@ -85,6 +87,31 @@ def force_table(cells) -> str:
             row.append("–" if not s or not math.isfinite(s["force_mean_n"]) else
                        f"{s['force_mean_n']:.1f} ± {s['force_std_n']:.1f}")
         lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def _num(x: float, fmt: str) -> str:
+    return format(x, fmt) if isinstance(x, (int, float)) and math.isfinite(x) else "–"
+
+
+def tracking_table(cells) -> str:
+    """Per (task, method): force-tracking RMSE over all contact and over the steady pull, chatter, force-limit
+    hits and the chunk hand-over steps of p_d and F_d against those inside a chunk (means over episodes;
+    evaluation.metrics defines each)."""
+    lines = ["| Task | Method | RMSE contact (N) | RMSE steady pull (N) | Chatter > 5 Hz (N^2) | Force-limit hits "
+             "(substeps) | p_d step hand-over / inside (mm) | F_d step hand-over / inside (N) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for t in keys.TASKS:
+        for m in METHODS:
+            r = cells.get((t, m))
+            if r is None:
+                continue
+            s = r.summary()
+            lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_num(s['tracking_rmse_n'], '.2f')} | "
+                         f"{_num(s['steady_rmse_n'], '.2f')} | {_num(s['chatter_n2'], '.2f')} | "
+                         f"{_num(s['force_limit_hits'], '.0f')} | {_num(1e3 * s['handover_pd_m'], '.2f')} / "
+                         f"{_num(1e3 * s['inside_pd_m'], '.2f')} | {_num(s['handover_fd_n'], '.2f')} / "
+                         f"{_num(s['inside_fd_n'], '.2f')} |")
     return "\n".join(lines)
 
 
@@ -252,6 +279,8 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
     md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), ""]
     md += ["## Success rate (paper Table II shape; Wilson 95 % interval in brackets)", "", success_table(cells), ""]
     md += ["## Contact force (N, mean ± std of per-episode contact-only means)", "", force_table(cells), ""]
+    md += ["## Force tracking, chatter and chunk hand-overs (means over episodes; – where not measured)", "",
+           tracking_table(cells), ""]
     for title, path in (("Contact force per task and method", plot_force_boxes(cells, out)),
                         ("Force tracking on Dragging (drawer)", plot_drawer_tracking(cells, out)),
                         ("DoorOpening force over time", plot_door_force_over_time(cells, out))):

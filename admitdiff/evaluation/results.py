@@ -2,7 +2,8 @@
 
     results/<run>/
         meta.json          task, method, mode, policy dir, seeds, trials, commit, wall time, versions
-        episodes.csv       one row per episode: seed, success, duration, contact-force stats, RMSE, jerk, latency
+        episodes.csv       one row per episode: seed, success, duration, contact-force stats, RMSE (all contact
+                           and steady pull), jerk, latency, chatter, force-limit hits, chunk hand-over steps
         summary.json       aggregates: success rate with its Wilson 95 % interval, mean force stats, RMSE
         traces/ep_<seed>.npz   500 Hz traces: force, force_d, pos_d, pos_cmd, pos (each (T, 3)), dt
         videos/ep_<seed>.mp4   global-camera rollout videos (with --video)
@@ -25,6 +26,11 @@ from admitdiff.evaluation.metrics import wilson_interval
 
 EPISODE_FIELDS = ("seed", "success", "duration_s", "contact_fraction", "force_mean_n", "force_std_n",
                   "force_peak_n", "tracking_rmse_n", "jerk_rms", "latency_ms_p50")
+# issue 23: steady-pull tracking, chatter, force-limit hits, chunk hand-over steps (evaluation.metrics);
+# absent from results written before them, so they are read and summarized as NaN there
+TRACKING_FIELDS = ("steady_rmse_n", "steady_fraction", "chatter_n2", "force_limit_hits", "handover_pd_m",
+                   "inside_pd_m", "handover_fd_n", "inside_fd_n")
+EPISODE_FIELDS = EPISODE_FIELDS + TRACKING_FIELDS
 METHODS = ("dp", "cp", "admitdiff_wo_fc", "admitdiff")
 METHOD_LABELS = {"dp": "Diffusion policy", "cp": "Consistency policy", "admitdiff_wo_fc": "AdmitDiff w/o FC",
                  "admitdiff": "AdmitDiff (ours)"}
@@ -93,6 +99,7 @@ def summarize(rows: list[dict]) -> dict:
         "jerk_rms": _nanmean(r["jerk_rms"] for r in rows),
         "latency_ms_p50": _nanmean(r["latency_ms_p50"] for r in rows),
         "duration_s": _nanmean(r["duration_s"] for r in rows),
+        **{k: _nanmean(r.get(k, math.nan) for r in rows) for k in TRACKING_FIELDS},
     }
 
 

@@ -141,23 +141,59 @@ def _collect(env, module: ChunkPolicy, n_envs: int, quota: int, max_chunks: int,
     return batches
 
 
-def episode_record(ep: list[TensorDictBase], mode: str) -> tuple[dict, dict, list[np.ndarray] | None]:
-    """One episode (its chunk steps) -> (metrics row, 500 Hz traces, video frames or None)."""
+def episode_record(ep: list[TensorDictBase], mode: str, task: str | None = None
+                   ) -> tuple[dict, dict, list[np.ndarray] | None]:
+    """One episode (its chunk steps) -> (metrics row, 500 Hz traces, video frames or None). ``task`` names
+    the steady pull's progress coordinate (``progress_index``; None: every post-transient contact sample)."""
     nxt = [s.get("next") for s in ep]
     valid = [n.get(CHUNK_VALID) for n in nxt]                        # (Ta,) each
     tr = {k: torch.cat([n.get(k)[n.get(TRACE_VALID)] for n in nxt]).numpy() for k in TRACE_KEYS}
     success = bool(nxt[-1].get(keys.SUCCESS)[valid[-1]][-1].reshape(-1)[0])
     steps = int(sum(int(v.sum()) for v in valid))
     lat = [float(s.get(LATENCY).reshape(-1)[0]) for s in ep]        # one forward pass per chunk
+    limits = torch.cat([n.get(keys.TRACE_LIMITS)[v] for n, v in zip(nxt, valid)]).numpy()     # (steps, 4)
+    points = torch.cat([s.get("action")[v] for s, v in zip(ep, valid)]).numpy()              # (steps, 28)
+    obj = torch.cat([ep[0].get(keys.OBJECT_STATE)[-1:]] + [n.get(keys.OBJECT_STATE)[v] for n, v in zip(nxt, valid)])
     m = episode_metrics(success=success, duration_s=steps * keys.POLICY_DT, force=tr[keys.TRACE_FORCE],
                         force_desired=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], dt=keys.PHYSICS_DT,
-                        latencies_s=lat, mode=mode)
+                        latencies_s=lat, mode=mode, moving=moving_mask(task, obj.numpy()),
+                        force_limited=limits[:, keys.LIMIT_NAMES.index("force_limited")],
+                        points=points, chunk_len=valid[0].numel())
     row = {"seed": int(ep[0].get(EPISODE_SEED)[0].reshape(-1)[0]), **m.to_dict()}
     frames = None
     if keys.IMAGE_GLOBAL in ep[0].keys():   # the reset image, then every executed step's
         imgs = [ep[0].get(keys.IMAGE_GLOBAL)[-1:]] + [n.get(keys.IMAGE_GLOBAL)[v] for n, v in zip(nxt, valid)]
         frames = [f.permute(1, 2, 0).numpy() for f in torch.cat(imgs)]
     return row, tr, frames
+
+
+def moving_mask(task: str | None, object_state: np.ndarray, substeps: int = keys.SUBSTEPS) -> np.ndarray | None:
+    """(steps * substeps,) bool: the 10 Hz steps in which the task's progress coordinate increased
+    (``object_state`` (steps + 1, D): the reset observation, then after every step), per substep; None
+    for a task without one (the steady pull is then every post-transient contact sample)."""
+    index = progress_index(task)
+    if index is None:
+        return None
+    prog = np.asarray(object_state, np.float64)[:, index]
+    return np.repeat(np.diff(prog) > PROGRESS_EPS, substeps)
+
+
+PROGRESS_EPS = 1e-5   # per 0.1 s step, in the coordinate's unit (m, rad): above the physics' creep at rest
+
+
+def progress_index(task: str | None) -> int | None:
+    """The object_state index of the task's progress coordinate (increasing as the task is done), or None:
+    drawer opening (m), door hinge angle (rad), insertion depth (m). Wipe and draw progress by discrete
+    cells (erased / inked fraction), which says little about when the tool moves: None."""
+    if task == "drawer":
+        from admitdiff.sim.tasks.drawer import OPENING as index
+    elif task == "door":
+        from admitdiff.sim.tasks.door import HINGE_ANGLE as index
+    elif task == "insertion":
+        from admitdiff.sim.tasks.insertion import INSERTION_DEPTH as index
+    else:
+        return None
+    return int(index)
 
 
 def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, seed: int = 0,
@@ -202,7 +238,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
 
     rows = []
     for i, ep in enumerate(episodes):
-        row, tr, frames = episode_record(ep, mode)
+        row, tr, frames = episode_record(ep, mode, task)
         rows.append(row)
         write_traces(run / "traces" / f"ep_{row['seed']}.npz", keys.PHYSICS_DT, force=tr[keys.TRACE_FORCE],
                      force_d=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], pos_d=tr[keys.TRACE_POS_DESIRED],
