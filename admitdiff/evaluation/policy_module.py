@@ -3,6 +3,11 @@
 It reads the observation stacks ``ChunkExecution`` writes ((..., Ta, ...) per key: every step of the last
 chunk, or Ta copies of the reset observation), takes the last To steps as the window, predicts one chunk
 for every env of the batch in ONE forward pass and writes the Ta points the policy's config executes.
+
+Option (issue 23, off by default: the paper executes each chunk as predicted): ``blend_points = n`` cross-fades
+the first n points of each new chunk from the previous chunk's prediction for the same times (its predicted
+points after the executed ones), so two chunks that disagree by d hand over in n + 1 steps of d / (n + 1)
+instead of one step of d.
 """
 
 from __future__ import annotations
@@ -24,12 +29,18 @@ class ChunkPolicy(TensorDictModuleBase):
             (``action_horizon``) and the observation keys.
         seed (int): seeds the sampler's noise (one generator for the whole evaluation).
         num_steps (int, optional): sampler steps for the teacher / DDPM (default: the config's).
+        blend_points (int): n >= 0 points of each new chunk cross-faded from the previous chunk's overlap
+            (point k gets weight (k + 1) / (n + 1), the previous prediction the rest; linear in every action
+            component, rotation6d included: the executor orthonormalizes it). 0 (default) executes every
+            chunk as predicted. At most Tp - To + 1 - Ta (the overlap). A fresh episode (``chunk_valid`` all
+            False, the reset's output) starts without blending.
 
     Writes ``action`` (..., Ta, 28) float64, the executed points of the predicted chunk
     (``AdmitDiffPolicy.executed_points``: indices To - 1 .. To - 2 + Ta), and ``policy_latency_s`` (..., 1).
 
-    .. note:: Stateless: the observation window comes from the env's own stacked output, so no per-env
-        queue has to be reset. It needs Ta >= To (the window lies inside the last chunk).
+    .. note:: Stateless with ``blend_points=0``: the observation window comes from the env's own stacked
+        output, so no per-env queue has to be reset. It needs Ta >= To (the window lies inside the last
+        chunk). With blending it keeps each batch row's previous chunk, reset by the env's own reset signal.
 
     Examples:
         >>> module = ChunkPolicy(policy=load_policy("runs/drawer/admitdiff/export"))
@@ -38,12 +49,18 @@ class ChunkPolicy(TensorDictModuleBase):
         torch.Size([8, 28])
     """
 
-    def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None):
+    def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None, blend_points: int = 0):
         super().__init__()
         c = policy.config
         if c.action_horizon < c.obs_horizon:
             raise ValueError(f"chunk execution needs action_horizon >= obs_horizon, got {c.action_horizon} < "
                              f"{c.obs_horizon}")
+        overlap = c.pred_horizon - c.obs_horizon + 1 - c.action_horizon
+        if isinstance(blend_points, bool) or int(blend_points) != blend_points or not 0 <= blend_points <= overlap:
+            raise ValueError(f"blend_points must be an int in [0, {overlap}] (the chunks' overlap Tp - To + 1 - Ta), "
+                             f"got {blend_points!r}")
+        self.blend_points = int(blend_points)
+        self._tail: torch.Tensor | None = None   # (B, overlap, 28): the previous chunk's points after Ta
         self.policy = policy.eval()
         self.obs_horizon, self.action_horizon = int(c.obs_horizon), int(c.action_horizon)
         self.obs_keys = list(c.obs_spec())
@@ -64,7 +81,31 @@ class ChunkPolicy(TensorDictModuleBase):
         chunk = self.policy.predict_chunk(window, self.generator, self.num_steps)   # (B, Tp, 28)
         latency = time.perf_counter() - t0
         action = self.policy.executed_points(chunk).to(torch.float64).cpu()          # (B, Ta, 28)
+        if self.blend_points:
+            action = self._blend(action, chunk.to(torch.float64).cpu(), self._fresh(td, batched))
         lat = torch.full((action.shape[0], 1), latency, dtype=torch.float64)
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])
         return td
+
+    def _fresh(self, td: TensorDictBase, batched: bool) -> torch.Tensor:
+        """(B,) bool: rows whose env was just reset (its output's chunk_valid all False) or have no history."""
+        from admitdiff.envs.transforms import CHUNK_VALID
+
+        valid = td.get(CHUNK_VALID, None)
+        if valid is None:
+            raise KeyError(f"blend_points needs the env's {CHUNK_VALID!r} to see episode starts")
+        valid = valid if batched else valid[None]
+        return ~valid.reshape(valid.shape[0], -1).any(dim=1)
+
+    def _blend(self, action: torch.Tensor, chunk: torch.Tensor, fresh: torch.Tensor) -> torch.Tensor:
+        """Cross-fade the first n points of ``action`` (B, Ta, 28) from the kept tail; keep this chunk's tail."""
+        n, start = self.blend_points, self.obs_horizon - 1 + self.action_horizon
+        out = action.clone()
+        if self._tail is not None and self._tail.shape[0] == action.shape[0]:
+            w_new = torch.arange(1, n + 1, dtype=torch.float64)[:, None] / (n + 1)         # (n, 1)
+            mixed = w_new * action[:, :n] + (1 - w_new) * self._tail[:, :n]
+            keep = (~fresh)[:, None, None]
+            out[:, :n] = torch.where(keep, mixed, action[:, :n])
+        self._tail = chunk[:, start:].clone()
+        return out

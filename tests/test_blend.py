@@ -1,0 +1,78 @@
+"""ChunkPolicy's cross-fade of overlapping chunks (issue 23): chunks whose overlaps disagree by a known offset
+d hand over in one step of d with blending off and in steps of d / (n + 1) with n blended points."""
+
+from types import SimpleNamespace
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from admitdiff import keys
+from admitdiff.envs.transforms import CHUNK_VALID
+from admitdiff.evaluation.policy_module import ChunkPolicy
+
+TO, TA, TP = 2, 4, 8           # overlap Tp - To + 1 - Ta = 3
+V = 1e-3                       # m per 0.1 s step along x: the motion every chunk agrees on
+D = 5e-3                       # m along y: each new chunk is offset from the previous one's prediction
+
+
+class OffsetPolicy(torch.nn.Module):
+    """Chunk c (the c-th call) predicts, for the step t0 + i - (To - 1) of its index i, x = V * step and
+    y = D * c: every chunk continues the motion exactly but sits D further along y than the last."""
+
+    def __init__(self):
+        super().__init__()
+        self.config = SimpleNamespace(obs_horizon=TO, action_horizon=TA, pred_horizon=TP, obs_spec=lambda: {
+            keys.EE_POS: (3,)})
+        self.calls = 0
+        self.device = torch.device("cpu")
+
+    def predict_chunk(self, window, generator=None, num_steps=None):
+        b = window[keys.EE_POS].shape[0]
+        t0 = self.calls * TA
+        steps = t0 + torch.arange(TP, dtype=torch.float64) - (TO - 1)
+        chunk = torch.zeros(b, TP, keys.ACTION_DIM, dtype=torch.float64)
+        chunk[..., 0] = V * steps
+        chunk[..., 1] = D * self.calls
+        self.calls += 1
+        return chunk
+
+    def executed_points(self, chunk):
+        return chunk[:, TO - 1:TO - 1 + TA]
+
+
+def _run(blend: int, chunks: int = 3) -> torch.Tensor:
+    module = ChunkPolicy(policy=OffsetPolicy(), blend_points=blend)
+    points = []
+    for c in range(chunks):
+        td = TensorDict({keys.EE_POS: torch.zeros(TA, 3), CHUNK_VALID: torch.full((TA,), c > 0)}, batch_size=())
+        points.append(module(td)["action"])
+    return torch.cat(points)                                   # (chunks * Ta, 28)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_blending_bounds_the_handover_step_to_d_over_n_plus_one(n):
+    off, on = _run(0), _run(n)
+    dy_off, dy_on = off[1:, 1].diff(prepend=off[:1, 1]), on[1:, 1].diff(prepend=on[:1, 1])
+    j = torch.arange(1, len(off))
+    # off: the full offset at every hand-over, nothing inside a chunk
+    assert torch.allclose(dy_off[j % TA == 0], torch.tensor(D, dtype=torch.float64))
+    assert torch.allclose(dy_off[j % TA != 0], torch.tensor(0.0, dtype=torch.float64))
+    # on: the offset spread over the hand-over and the n points after it, D / (n + 1) each
+    assert float(dy_on.abs().max()) == pytest.approx(D / (n + 1))
+    for c in (1, 2):
+        fade = dy_on[c * TA - 1:c * TA - 1 + n + 1]
+        assert torch.allclose(fade, torch.full_like(fade, D / (n + 1)))
+        assert float(on[c * TA + n, 1]) == pytest.approx(D * c)   # then exactly the new chunk
+    # the motion the chunks agree on is untouched
+    assert torch.allclose(on[:, 0], off[:, 0])
+
+
+def test_a_reset_episode_starts_unblended_and_bad_counts_are_refused():
+    module = ChunkPolicy(policy=OffsetPolicy(), blend_points=2)
+    td = lambda valid: TensorDict({keys.EE_POS: torch.zeros(TA, 3), CHUNK_VALID: torch.full((TA,), valid)}, [])  # noqa: E731
+    module(td(False))
+    second = module(td(False))["action"]                       # chunk_valid all False: a fresh episode
+    assert torch.allclose(second[:, 1], torch.tensor(D, dtype=torch.float64))
+    with pytest.raises(ValueError, match="blend_points"):
+        ChunkPolicy(policy=OffsetPolicy(), blend_points=4)     # more than the 3-point overlap
