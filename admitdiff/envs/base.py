@@ -25,7 +25,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from admitdiff import geometry as geo
+from admitdiff import geometry_np as gnp
 from admitdiff import keys
 from admitdiff.sim.executor import MODES, Executor
 
@@ -112,25 +112,27 @@ class ExecutionEnv(EnvBase):
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=())
 
     def _observation(self, trace=None) -> dict[str, torch.Tensor]:
+        # numpy then one torch.from_numpy per key: torch.tensor / torch ops on these tiny arrays cost ~10x more,
+        # and this runs once per policy step
         r = self.sim.robot
         obs = {
-            keys.EE_POS: torch.from_numpy(np.array(r.ee_pos(), dtype=np.float64)),
-            keys.EE_ROT6D: torch.from_numpy(_rotation6d(np.asarray(r.ee_mat()))),
-            keys.FINGERS: torch.from_numpy(np.array(r.fingers(), dtype=np.float64)),
-            keys.WRENCH: torch.from_numpy(np.array(r.wrench("world"), dtype=np.float64)),
-            keys.WRENCH_EE: torch.from_numpy(np.array(r.wrench("ee"), dtype=np.float64)),
-            keys.OBJECT_STATE: torch.from_numpy(np.array(self.sim.object_state(), dtype=np.float64)),
-            keys.SUCCESS: torch.tensor([self._succeeded]),
+            keys.EE_POS: _f64(r.ee_pos(), copy=True),
+            keys.EE_ROT6D: _f64(_rotation6d(r.ee_mat())),
+            keys.FINGERS: _f64(r.fingers(), copy=True),
+            keys.WRENCH: _f64(r.wrench("world"), copy=True),
+            keys.WRENCH_EE: _f64(r.wrench("ee"), copy=True),
+            keys.OBJECT_STATE: _f64(self.sim.object_state(), copy=True),
+            keys.SUCCESS: _flag(self._succeeded),
             **self._extra_obs(),
         }
         if trace is None:
-            zeros = torch.zeros(self.executor.substeps, 3, dtype=torch.float64)
-            obs.update({k: zeros.clone() for k in TRACE_KEYS})
+            zeros = np.zeros((self.executor.substeps, 3))
+            obs.update({k: torch.from_numpy(zeros.copy()) for k in TRACE_KEYS})
             obs[keys.TRACE_LIMITS] = torch.zeros(len(keys.LIMIT_NAMES), dtype=torch.int64)
         else:
             for key, field in TRACE_FIELDS.items():
-                obs[key] = torch.from_numpy(np.array(getattr(trace, field), dtype=np.float64))
-            obs[keys.TRACE_LIMITS] = torch.tensor([trace.limits[k] for k in keys.LIMIT_NAMES], dtype=torch.int64)
+                obs[key] = _f64(getattr(trace, field))  # a step's traces are its own new arrays: no copy
+            obs[keys.TRACE_LIMITS] = torch.from_numpy(np.array([trace.limits[k] for k in keys.LIMIT_NAMES], np.int64))
         return obs
 
     # EnvBase API
@@ -167,12 +169,11 @@ class ExecutionEnv(EnvBase):
         failed = self.sim.failure() is not None
         terminated = (self._succeeded and self.end_on_success) or failed
         truncated = (self._t >= self.max_steps) and not terminated
-        td = TensorDict(self._observation(trace), batch_size=())
-        td.set("reward", torch.tensor([1.0 if newly else 0.0]))
-        td.set("done", torch.tensor([terminated or truncated]))
-        td.set("terminated", torch.tensor([terminated]))
-        td.set("truncated", torch.tensor([truncated]))
-        return td
+        obs = self._observation(trace)
+        obs["reward"] = torch.from_numpy(np.array([1.0 if newly else 0.0], np.float32))
+        obs["done"], obs["terminated"], obs["truncated"] = (_flag(terminated or truncated), _flag(terminated),
+                                                            _flag(truncated))
+        return TensorDict(obs, batch_size=())
 
     _owns_sim = True  # a sim handed in by the caller (a collection worker's) outlives the env
 
@@ -184,7 +185,17 @@ class ExecutionEnv(EnvBase):
 
 def _rotation6d(R: np.ndarray) -> np.ndarray:
     """(3, 3) rotation matrix -> (6,) rotation6d: the first two columns of R (keys.py convention)."""
-    return geo.matrix_to_rotation6d(torch.from_numpy(np.array(R, dtype=np.float64).reshape(3, 3))).numpy()
+    return gnp.matrix_to_rotation6d(np.asarray(R, dtype=np.float64).reshape(3, 3))
+
+
+def _f64(x, copy: bool = False) -> torch.Tensor:
+    """A float64 tensor over ``x`` (a copy with ``copy``: a robot reading may be a live view of MjData)."""
+    return torch.from_numpy(np.array(x, dtype=np.float64) if copy else np.ascontiguousarray(x, dtype=np.float64))
+
+
+def _flag(b: bool) -> torch.Tensor:
+    """(1,) bool tensor."""
+    return torch.from_numpy(np.array([bool(b)]))
 
 
 class AdmitDiffEnv(ExecutionEnv):
