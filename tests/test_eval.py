@@ -57,6 +57,10 @@ def test_eval_writes_results(exported, monkeypatch):
     meta = json.loads((root / "res_adm" / "meta.json").read_text())
     assert all(s >= 1_000_000 for s in meta["episode_seeds"])  # no training seed reused
     assert (root / "res_adm" / "episodes.csv").read_text().count("\n") == 3
+    # issue 23's columns are in every row and the summary (their values: tests/test_metrics.py)
+    header = (root / "res_adm" / "episodes.csv").read_text().splitlines()[0].split(",")
+    for col in ("steady_rmse_n", "chatter_n2", "force_limit_hits", "handover_pd_m", "inside_fd_n"):
+        assert col in header and col in summary
     assert len(list((root / "res_adm" / "traces").glob("ep_*.npz"))) == 2
 
 

@@ -205,9 +205,57 @@ def sampler_spread(policy, demo: dict, task: str, n_windows: int, n_samples: int
             "pd_mean_minus_label_mm": np.mean(bias_p, 0), "fd_mean_minus_label_n": np.mean(bias_f, 0)}
 
 
+def plot_tracking(path: Path, demo: dict, pols: dict[str, dict], ta: int) -> None:
+    """Measured F and F_d (world, N) per axis over time: the demonstrator and each policy on one seed, with the
+    policy's chunk hand-overs marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [("demonstrator", demo)] + list(pols.items())
+    fig, axes = plt.subplots(3, len(rows), figsize=(4.2 * len(rows), 6.5), sharey="row", squeeze=False)
+    for c, (name, ep) in enumerate(rows):
+        f, fd = ep["tr"][keys.TRACE_FORCE], ep["tr"][keys.TRACE_FORCE_DESIRED]
+        t = np.arange(len(f)) * DT
+        for i in range(3):
+            ax = axes[i, c]
+            ax.plot(t, f[:, i], lw=0.8, label="measured F")
+            ax.plot(t, fd[:, i], lw=1.0, label="F_d (500 Hz)")
+            if name != "demonstrator":
+                for h in np.arange(ta, len(ep["points"]), ta) * keys.POLICY_DT:
+                    ax.axvline(h, color="0.85", lw=0.5, zorder=0)
+            ax.set_ylabel(f"F_{'xyz'[i]} (N)") if c == 0 else None
+        axes[0, c].set_title(name, fontsize=9)
+        axes[-1, c].set_xlabel("time (s)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Drawer: measured vs desired force (world, by the environment on the hand); grey: hand-overs")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _mean_nested(ds: list[dict]) -> dict:
+    """Seed-mean of same-shaped nested dicts of numbers / per-axis lists (counts summed, NaN ignored)."""
+    out = {}
+    for k, v in ds[0].items():
+        vals = [d[k] for d in ds if k in d]
+        if isinstance(v, dict):
+            out[k] = _mean_nested(vals)
+        elif k in ("n",):
+            out[k] = int(sum(vals))
+        else:
+            a = np.asarray(vals, dtype=np.float64)
+            out[k] = np.nanmean(a, axis=0) if np.isfinite(a).any() else a[0] * math.nan
+    return out
+
+
 def _mean_rows(rows: list[dict]) -> dict:
     keys_ = [k for k in rows[0] if isinstance(rows[0][k], (int, float, bool))]
-    return {k: float(np.nanmean([float(r[k]) for r in rows])) for k in keys_}
+    with np.errstate(all="ignore"), __import__("warnings").catch_warnings():
+        __import__("warnings").simplefilter("ignore", RuntimeWarning)   # all-NaN columns stay NaN
+        return {k: float(np.nanmean([float(r[k]) for r in rows])) for k in keys_}
 
 
 def main(argv=None) -> int:
@@ -219,6 +267,7 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--windows", type=int, default=4)
     ap.add_argument("--blend", type=int, default=0, help="ChunkPolicy(blend_points=...) for every export")
+    ap.add_argument("--plot", type=Path, help="PNG: F and F_d over time, demonstrator and policies, first seed")
     args = ap.parse_args(argv)
     from admitdiff.training.export import load_policy
 
@@ -226,24 +275,29 @@ def main(argv=None) -> int:
     exports = dict(e.split("=", 1) for e in args.export)
     demos = {s: demo_episode(args.task, s) for s in args.seeds}
     out = {"task": args.task, "seeds": args.seeds, "mode": args.mode, "blend_points": args.blend, "demonstrator": {}, "policies": {}}
-    ta0 = None
+    ta0, first = None, {}
     for name, path in exports.items():
         policy = load_policy(path)
         ta = ta0 = policy.config.action_horizon
         pols = {s: policy_episode(args.task, policy, s, args.mode, blend_points=args.blend) for s in args.seeds}
+        first[name] = pols[args.seeds[0]]
         out["policies"][name] = {
             "export": str(path), "action_horizon": ta, "obs_horizon": policy.config.obs_horizon,
             "episodes": _mean_rows([p["row"] for p in pols.values()]),
             "successes": int(sum(bool(p["row"]["success"]) for p in pols.values())),
-            "handover": [handover_table(p, ta) for p in pols.values()],
-            "vs_demo": [versus_demo(pols[s], demos[s], args.task) for s in args.seeds],
+            "handover": _mean_nested([handover_table(p, ta) for p in pols.values()]),
+            "vs_demo": _mean_nested([v for s in args.seeds if (v := versus_demo(pols[s], demos[s], args.task)).get("n")]
+                                    or [{"n": 0}]),
             "alignment": alignment(demos[args.seeds[0]], list(pols.values()), policy),
             "sampler": sampler_spread(policy, demos[args.seeds[0]], args.task, args.windows, args.samples)}
     ta0 = ta0 or 8
     out["demonstrator"] = {"episodes": _mean_rows([demo_metrics(d, args.task, ta0) for d in demos.values()]),
                            "successes": int(sum(d["success"] for d in demos.values())),
-                           "handover": [handover_table(d, ta0) for d in demos.values()]}
-    print(json.dumps(_r(out), indent=1))
+                           "handover": _mean_nested([handover_table(d, ta0) for d in demos.values()])}
+    if args.plot:
+        plot_tracking(args.plot, demos[args.seeds[0]], first, ta0)
+        out["plot"] = str(args.plot)
+    print(json.dumps(_r(out)))
     return 0
 
 
