@@ -87,7 +87,7 @@ def test_specs_and_one_chunk_in_each_mode(envs, task):
         assert bool(out["trace_valid"].all()) and env._t == 2
         # holding the current pose: robosuite's OSC keeps the F/T site within 1 mm
         assert float((out[keys.TRACE_POS] - hold[0, :3]).norm(dim=-1).max()) < 1e-3
-        assert not bool(out[keys.SUCCESS]) and not bool(out["done"])
+        assert not bool(out[keys.SUCCESS][-1]) and not bool(out["done"])
     env.set_execution_mode("admittance")  # the env is shared by the module's tests
     t0 = env.sim.data.time
     env.sim.step(1)  # the adapter's physics step is ONE robosuite physics step
