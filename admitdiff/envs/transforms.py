@@ -52,6 +52,11 @@ class ChunkExecution(MultiAction):
     The reward is the sum over the executed steps; done / terminated / truncated are those of the last
     executed step.
 
+    .. note:: With no transform between it and the base env (the case of every env admitdiff builds) the
+        first Ta - 1 points are stepped by the base env's own ``_step`` and the outputs stacked here: the
+        same steps as MultiAction's generic loop, without TorchRL's per-step wrapper, which cost ~1 ms per
+        point (0.1-0.2 of the env's throughput). With transforms before it, MultiAction's loop runs.
+
     .. note:: The parent must be one unbatched :class:`~admitdiff.envs.base.ExecutionEnv`. To run several
         envs, put ``TransformedEnv(env, ChunkExecution(...))`` in each worker of a ``ParallelEnv``: one
         inter-process round trip per chunk, and a policy that is batched across the workers.
@@ -106,14 +111,52 @@ class ChunkExecution(MultiAction):
                              f"({ta}, {keys.ACTION_DIM}), got {tuple(chunk.shape)}")
         if not bool(torch.isfinite(chunk).all()):
             raise ValueError("action chunk contains NaN/inf; refused before any physics step")
-        return super()._inv_call(tensordict)
+        if not self._sole_transform():
+            self._steps = None
+            return super()._inv_call(tensordict)   # other transforms around: TorchRL's generic loop
+        return self._run_points(tensordict, chunk)
+
+    def _sole_transform(self) -> bool:
+        """True when no transform sits between this one and the base env (the evaluation's, demonstrations',
+        teleop's and robosuite's envs; transforms after it run once per chunk anyway): its first Ta - 1 points
+        can then be stepped by the base env's own ``_step`` without TorchRL's per-step wrapper (spec checks,
+        step_mdp: ~1 ms per point)."""
+        before = getattr(self.parent, "transform", None)   # the parent = the base env + the transforms before
+        return before is not None and len(getattr(before, "transforms", [before])) == 0
+
+    def _run_points(self, tensordict: TensorDictBase, chunk: torch.Tensor) -> TensorDictBase:
+        """Points 0 .. Ta - 2 through the base env, stopping at a done; the last point is left to the
+        TransformedEnv's own step (or skipped, with this chunk's output written, when the episode ended)."""
+        base = self._base()
+        self._steps = steps = []
+        for point in chunk[:-1]:
+            steps.append(base._step(tensordict.empty().set("action", point)))
+            if bool(steps[-1].get("done")):
+                out = tensordict.set("_step", torch.zeros((), dtype=torch.bool))
+                return out.update(self._chunk_output(steps))   # TransformedEnv copies these as "next"
+        return tensordict.set("action", chunk[-1])
 
     def _step(self, tensordict: TensorDictBase | None, next_tensordict: TensorDictBase) -> TensorDictBase:
-        next_tensordict = super()._step(tensordict, next_tensordict)
-        # MultiAction's early exit (done inside the chunk) calls _step(None, ·) itself: its stacks hold the
-        # k executed steps and then the last one again
-        executed = len(self.obs) if tensordict is None else self.action_horizon
-        return self._fixed_shapes(next_tensordict, executed)
+        if getattr(self, "_steps", None) is None:   # the generic MultiAction path
+            next_tensordict = super()._step(tensordict, next_tensordict)
+            # MultiAction's early exit (done inside the chunk) calls _step(None, ·) itself: its stacks hold
+            # the k executed steps and then the last one again
+            executed = len(self.obs) if tensordict is None else self.action_horizon
+            return self._fixed_shapes(next_tensordict, executed)
+        steps, self._steps = self._steps + [next_tensordict], None
+        return next_tensordict.update(self._chunk_output(steps))
+
+    def _chunk_output(self, steps: list[TensorDictBase]) -> TensorDictBase:
+        """The k <= Ta executed steps' outputs -> one chunk output: observations stacked to (Ta, ...) (the
+        last one repeated), traces (Ta * n_sub, 3) (zeros after), the summed reward, the last step's done."""
+        stacked = torch.stack([s.select(*self._base().observation_keys) for s in steps]).to_tensordict()
+        stacked.batch_size = torch.Size([])                # (k, ...) tensors in a batch-[] TensorDict
+        out = self._fixed_shapes(stacked, len(steps))
+        last = steps[-1]
+        for key in ("done", "terminated", "truncated"):
+            out.set(key, last.get(key))
+        out.set("reward", torch.stack([s.get("reward") for s in steps]).sum(0))
+        return out
 
     def _fixed_shapes(self, td: TensorDictBase, k: int) -> TensorDictBase:
         """Stacked observations of k <= Ta executed steps -> the declared (Ta, ...) shapes."""
