@@ -274,7 +274,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     exports = dict(e.split("=", 1) for e in args.export)
     demos = {s: demo_episode(args.task, s) for s in args.seeds}
-    out = {"task": args.task, "seeds": args.seeds, "mode": args.mode, "blend_points": args.blend, "demonstrator": {}, "policies": {}}
+    from admitdiff.evaluation.rollout import _git_commit
+
+    out = {"commit": _git_commit(), "task": args.task, "seeds": args.seeds, "mode": args.mode, "blend_points": args.blend, "demonstrator": {}, "policies": {}}
     ta0, first = None, {}
     for name, path in exports.items():
         policy = load_policy(path)
