@@ -24,10 +24,11 @@ class ChunkExecution(MultiAction):
     """Execute a chunk of Ta action points, one 10 Hz policy step each, on an :class:`ExecutionEnv`.
 
     The policy writes ``action`` of shape (Ta, 28) = Ta points [pos 3 | rot6d 6 | fingers 16 | F_d 3]
-    (world frame, SI units, FORCE SIGN of ``admitdiff.keys``), 0.1 s apart. TorchRL's ``MultiAction``
-    unbinds it and steps the parent env once per point; each parent step interpolates from the previous
-    point to this one (interp1d for position, fingers and F_d, Slerp for rotation) and runs 50 physics
-    steps of the executor (``sim.executor``) in the transform's ``mode``.
+    (world frame, SI units, FORCE SIGN of ``admitdiff.keys``), 0.1 s apart. The transform (a
+    ``MultiAction``: its action and reward specs, reset and skip handling) steps the base env once per
+    point; each parent step interpolates from the previous point to this one (interp1d for position,
+    fingers and F_d, Slerp for rotation) and runs 50 physics steps of the executor (``sim.executor``) in
+    the transform's ``mode``.
 
     Keyword Args:
         mode (str): ``"admittance"`` (the paper's method: the arm tracks the compliant point of eq. 7
@@ -38,7 +39,7 @@ class ChunkExecution(MultiAction):
             refused (the policy export's ``action_horizon`` is the one place Ta is set).
 
     The output (``("next", ...)``) stacks every executed step's observation along a new dim of size Ta
-    (MultiAction's ``stack_observations``), so the policy reads its observation window (the last To
+    (as MultiAction's ``stack_observations``), so the policy reads its observation window (the last To
     entries) from the env's own output, and metrics read every step:
 
     - each observation key ``k`` of the parent: shape (Ta, *spec(k).shape). After ``reset`` all Ta
@@ -52,10 +53,10 @@ class ChunkExecution(MultiAction):
     The reward is the sum over the executed steps; done / terminated / truncated are those of the last
     executed step.
 
-    .. note:: With no transform between it and the base env (the case of every env admitdiff builds) the
-        first Ta - 1 points are stepped by the base env's own ``_step`` and the outputs stacked here: the
-        same steps as MultiAction's generic loop, without TorchRL's per-step wrapper, which cost ~1 ms per
-        point (0.1-0.2 of the env's throughput). With transforms before it, MultiAction's loop runs.
+    .. note:: It must be the first transform on its env (transforms after it run once per chunk). The first
+        Ta - 1 points are stepped by the base env's own ``_step`` and the outputs stacked here: the steps
+        MultiAction's loop takes, without TorchRL's per-step wrapper, which cost ~1 ms per point (0.1-0.2
+        of the env's throughput).
 
     .. note:: The parent must be one unbatched :class:`~admitdiff.envs.base.ExecutionEnv`. To run several
         envs, put ``TransformedEnv(env, ChunkExecution(...))`` in each worker of a ``ParallelEnv``: one
@@ -111,18 +112,11 @@ class ChunkExecution(MultiAction):
                              f"({ta}, {keys.ACTION_DIM}), got {tuple(chunk.shape)}")
         if not bool(torch.isfinite(chunk).all()):
             raise ValueError("action chunk contains NaN/inf; refused before any physics step")
-        if not self._sole_transform():
-            self._steps = None
-            return super()._inv_call(tensordict)   # other transforms around: TorchRL's generic loop
-        return self._run_points(tensordict, chunk)
-
-    def _sole_transform(self) -> bool:
-        """True when no transform sits between this one and the base env (the evaluation's, demonstrations',
-        teleop's and robosuite's envs; transforms after it run once per chunk anyway): its first Ta - 1 points
-        can then be stepped by the base env's own ``_step`` without TorchRL's per-step wrapper (spec checks,
-        step_mdp: ~1 ms per point)."""
         before = getattr(self.parent, "transform", None)   # the parent = the base env + the transforms before
-        return before is not None and len(getattr(before, "transforms", [before])) == 0
+        if before is None or len(getattr(before, "transforms", [before])):
+            raise TypeError("ChunkExecution must be the first transform on its env: a transform before it would "
+                            "have to see every point, and the chunk's points are stepped by the base env itself")
+        return self._run_points(tensordict, chunk)
 
     def _run_points(self, tensordict: TensorDictBase, chunk: torch.Tensor) -> TensorDictBase:
         """Points 0 .. Ta - 2 through the base env, stopping at a done; the last point is left to the
@@ -136,13 +130,7 @@ class ChunkExecution(MultiAction):
                 return out.update(self._chunk_output(steps))   # TransformedEnv copies these as "next"
         return tensordict.set("action", chunk[-1])
 
-    def _step(self, tensordict: TensorDictBase | None, next_tensordict: TensorDictBase) -> TensorDictBase:
-        if getattr(self, "_steps", None) is None:   # the generic MultiAction path
-            next_tensordict = super()._step(tensordict, next_tensordict)
-            # MultiAction's early exit (done inside the chunk) calls _step(None, ·) itself: its stacks hold
-            # the k executed steps and then the last one again
-            executed = len(self.obs) if tensordict is None else self.action_horizon
-            return self._fixed_shapes(next_tensordict, executed)
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         steps, self._steps = self._steps + [next_tensordict], None
         return next_tensordict.update(self._chunk_output(steps))
 
@@ -161,8 +149,6 @@ class ChunkExecution(MultiAction):
     def _fixed_shapes(self, td: TensorDictBase, k: int) -> TensorDictBase:
         """Stacked observations of k <= Ta executed steps -> the declared (Ta, ...) shapes."""
         ta, n_sub = self.action_horizon, self._n_sub
-        if td.get(TRACE_KEYS[0]).dim() == 2:
-            return td  # already shaped (TransformedEnv may pass the early-exit result through _step again)
         for key in self._base().observation_keys:
             x = td.get(key)[:k]
             if key in TRACE_KEYS:                       # (k, n_sub, 3) -> (Ta * n_sub, 3), zero-padded
