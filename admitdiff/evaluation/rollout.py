@@ -206,7 +206,10 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
 
     ta = policy.config.action_horizon
     factory = functools.partial(_make_env, task, mode, ta, cameras, image_size)
-    env = ParallelEnv(workers, factory) if workers > 1 else SerialEnv(1, factory)
+    # workers that render start by spawn: a worker forked from a process that has made an EGL context (the
+    # probe env of _load_checked, a video) hangs in its first render; low-dim workers fork (seconds faster)
+    env = ParallelEnv(workers, factory, mp_start_method="spawn" if cameras else None) if workers > 1 \
+        else SerialEnv(1, factory)
     env.set_seed(EPISODE_SEED_MIN + 1000 * seed)
     quota = math.ceil(trials / workers)
     max_chunks = math.ceil(probe_seconds(task) / keys.POLICY_DT / ta) + 1
