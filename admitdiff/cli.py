@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from admitdiff import __version__
-from admitdiff.keys import TASKS
+from admitdiff.keys import ALL_TASKS, TASKS
 from admitdiff.errors import EXIT_USER_ERROR, UserError, one_line
 
 DESCRIPTION = """\
@@ -23,7 +23,8 @@ evaluate them with admittance control against Diffusion Policy and Consistency P
 
 Start with `admitdiff demo` (the whole study on one task) or `admitdiff demo --preset smoke` (one minute)."""
 
-TASK_NAMES = TASKS   # the --task choices
+TASK_NAMES = TASKS   # the --task choices (ours)
+ALL_TASK_NAMES = ALL_TASKS  # where robosuite's Door and Wipe work too (collect: Wipe; eval)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -122,12 +123,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     import json
 
     from admitdiff.evaluation.rollout import evaluate
-
     from admitdiff.evaluation.tracking import log_evaluation
+    from admitdiff.keys import task_slug
 
     summary = evaluate(args.task, args.policy, mode=args.mode, trials=args.trials, workers=args.workers,
-                       video=args.video, out=args.out, seed=args.seed)
-    out = Path(args.out or Path("results") / f"{summary['task']}_{summary['method']}")
+                       video=args.video, out=args.out, seed=args.seed, max_seconds=args.seconds)
+    out = Path(args.out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}")
     tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
     print(json.dumps(summary, indent=2))
     if tracked:
@@ -220,13 +221,14 @@ def _add_sim_commands(sub) -> None:
     c.set_defaults(func=_cmd_check_sim)
 
     co = _sub(sub, "collect", "scripted compliant demonstrations into the demonstration store (resumable)")
-    co.add_argument("--task", required=True, choices=TASK_NAMES, help="the task")
+    co.add_argument("--task", required=True, choices=ALL_TASK_NAMES,
+                    help="the task (robosuite:wipe: robosuite's own Wipe, low-dimensional)")
     co.add_argument("--episodes", type=_count(1), default=50, help="episodes the store should hold when done")
     co.add_argument("--image-size", type=_count(0), default=0,
                     help="render the task's cameras at this size (px); 0 = low-dimensional observations only")
     co.add_argument("--workers", type=_count(1), default=1, help="worker processes")
     co.add_argument("--seed", type=_count(0), default=0, help="world seed of the first episode (episode i uses seed + i)")
-    co.add_argument("--out", default=None, help="store folder (default: data/<task>)")
+    co.add_argument("--out", default=None, help="store folder (default: data/<task>, ':' written as '_')")
     co.add_argument("--drop-failed", action="store_true",
                     help="do not store failed demonstrations (default: keep them, marked success=False)")
     co.set_defaults(func=_cmd_collect)
@@ -242,7 +244,8 @@ def _add_sim_commands(sub) -> None:
 
 def _add_eval_commands(sub) -> None:
     ev = _sub(sub, "eval", "evaluate an exported policy in sim through a TorchRL collector")
-    ev.add_argument("--task", required=True, choices=TASK_NAMES, help="the task")
+    ev.add_argument("--task", required=True, choices=ALL_TASK_NAMES,
+                    help="the task (robosuite:door, robosuite:wipe: robosuite's own tasks, low-dimensional policies)")
     ev.add_argument("--policy", required=True, help="export folder (model.safetensors + config.json)")
     ev.add_argument("--mode", choices=["admittance", "position"], default="admittance",
                     help="position = the paper's 'w/o FC' ablation for an AdmitDiff policy")
@@ -250,7 +253,9 @@ def _add_eval_commands(sub) -> None:
     ev.add_argument("--workers", type=_count(1), default=1, help="parallel envs (ParallelEnv)")
     ev.add_argument("--video", action="store_true", help="write global-camera mp4s of the first episode per env")
     ev.add_argument("--seed", type=_count(0), default=0, help="evaluation seed (world seeds are drawn from it, >= 1e6)")
-    ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>)")
+    ev.add_argument("--seconds", type=_positive_float, default=None,
+                    help="episode time limit (s; default: the task's episode_seconds)")
+    ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>, ':' as '_')")
     ev.add_argument("--log", choices=["wandb", "tensorboard", "csv", "none"], default="wandb",
                     help="tracking backend for the cell's success, forces, plots and a video, in <out>/tracking "
                          "(wandb offline unless WANDB_MODE=online)")

@@ -88,6 +88,19 @@ FINGER_JOINTS = (
 FINGERTIPS = ("if", "mf", "rf", "th")   # fingertip sites are named f"{tip}_tip_site"
 
 TASKS = ("insertion", "door", "drawer", "wipe", "draw")
+# robosuite 1.5's own Door and Wipe with its UR5e (envs/robosuite_env.py): outside benchmarks, low-dimensional
+# observations only. Results, runs and experiment YAMLs name them by task_slug (no ":" in file names).
+ROBOSUITE_TASKS = ("robosuite:door", "robosuite:wipe")
+ALL_TASKS = TASKS + ROBOSUITE_TASKS
+
+
+def task_slug(task: str) -> str:
+    """The task's name in file and folder names: ``robosuite:wipe`` -> ``robosuite_wipe``; ours unchanged."""
+    return task.replace(":", "_")
+
+
+def is_robosuite(task: str) -> bool:
+    return task in ROBOSUITE_TASKS
 
 # ---- rates ------------------------------------------------------------------------------------------
 PHYSICS_DT = 0.002                 # s, 500 Hz physics and control

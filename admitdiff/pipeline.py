@@ -107,11 +107,13 @@ PRESETS["long"] = dataclasses.replace(PRESETS["study"], name="long",
 
 def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: Path, runs_root: Path) -> list[str]:
     """LightningCLI arguments for one training run of a study (on top of conf/experiment/<task>_<run>.yaml)."""
-    from admitdiff.sim.tasks.base import CONF_DIR, task_class
+    from admitdiff.envs import object_state_dim
+    from admitdiff.sim.tasks.base import CONF_DIR
 
     suffix, teacher = TRAININGS[run]   # the data's obs keys and horizons are the policy's (WindowDataModule)
-    obs_dim = task_class(task).object_state_dim
-    args = ["fit", "-c", str(CONF_DIR.parent / "experiment" / f"{task}_{suffix}.yaml"), "--run_dir", str(run_dir),
+    obs_dim = object_state_dim(task)
+    experiment = CONF_DIR.parent / "experiment" / f"{keys.task_slug(task)}_{suffix}.yaml"
+    args = ["fit", "-c", str(experiment), "--run_dir", str(run_dir),
             "--data.data_root", str(store), "--data.batch_size", str(preset.batch_size),
             "--trainer.max_steps", str(preset.steps[run]), "--trainer.max_epochs", "-1",
             "--trainer.check_val_every_n_epoch", "1000000", "--trainer.limit_val_batches", "2",
@@ -159,10 +161,27 @@ def _results_complete(path: Path, trials: int) -> bool:
 STAGES = ("collect", "train", "eval")
 
 
+def runs_for(methods: tuple[str, ...]) -> tuple[str, ...]:
+    """The training runs the evaluation ``methods`` need (their exports and the teachers those distill from),
+    in TRAININGS order; a ValueError names an unknown method."""
+    bad = sorted(set(methods) - set(EVALS))
+    if bad or not methods:
+        raise UserError(f"methods must be a non-empty subset of {list(EVALS)}, got {list(methods)}")
+    need = set()
+    for m in methods:
+        run = EVALS[m][0]
+        while run is not None:
+            need.add(run)
+            run = TRAININGS[run][1]
+    return tuple(r for r in TRAININGS if r in need)
+
+
 def _check_vision_store(task: str, store, preset: Preset) -> None:
     """A vision study cannot train on a store collected without images."""
     if store is None or preset.low_dim:
         return
+    if keys.is_robosuite(task):
+        raise UserError(f"{task}: robosuite tasks are low-dimensional here; use a low-dimensional preset")
     from admitdiff.sim.tasks.base import TaskConfig
 
     need = [keys.CAMERA_KEYS[c] for c in TaskConfig.load(task).cameras]
@@ -172,28 +191,30 @@ def _check_vision_store(task: str, store, preset: Preset) -> None:
                         "low-dimensional training); give the vision study its own folder")
 
 
-def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages: tuple[str, ...]) -> list[tuple]:
+def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages: tuple[str, ...],
+             methods: tuple[str, ...] = tuple(EVALS)) -> list[tuple]:
     """The stages still to run, in order, as (progress Stage, kind, task, name); done ones are skipped (resume)."""
     from admitdiff.data import EpisodeStore
     from admitdiff.data.stats import stats_problem
 
     todo = []
     for task in tasks:
-        if task not in keys.TASKS:
-            raise UserError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
-        store_dir = root / "data" / task
+        if task not in keys.ALL_TASKS:
+            raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
+        slug = keys.task_slug(task)
+        store_dir = root / "data" / slug
         existing = EpisodeStore.open(store_dir) if EpisodeStore.exists(store_dir) else None
         _check_vision_store(task, existing, preset)
         have = existing.num_episodes if existing else 0
         if "collect" in stages and (have < preset.episodes or stats_problem(existing) is not None):
             w = stage_weight("collect", n=max(1, preset.episodes - have), workers=preset.workers)
             todo.append((Stage(f"[{task}] collecting {preset.episodes} demonstrations", w), "collect", task, ""))
-        for run in TRAININGS if "train" in stages else ():
-            if not _has_export(root / "runs" / task / run):
+        for run in runs_for(methods) if "train" in stages else ():
+            if not _has_export(root / "runs" / slug / run):
                 w = stage_weight("train", n=preset.steps[run], method=run)
                 todo.append((Stage(f"[{task}] training {run} ({preset.steps[run]} steps)", w), "train", task, run))
-        for method, (_, mode) in EVALS.items() if "eval" in stages else ():
-            if not _results_complete(results / f"{task}_{method}", preset.trials):
+        for method, (_, mode) in ((m, EVALS[m]) for m in EVALS if m in methods) if "eval" in stages else ():
+            if not _results_complete(results / f"{slug}_{method}", preset.trials):
                 w = stage_weight("eval", n=preset.trials, workers=preset.workers, method=method)
                 todo.append((Stage(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)", w),
                              "eval", task, method))
@@ -202,7 +223,7 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
 
 def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, log, quiet: bool) -> bool:
     """Run one pending stage; False if it could not run (an evaluation whose training has no export)."""
-    store, runs_root = root / "data" / task, root / "runs" / task
+    store, runs_root = root / "data" / keys.task_slug(task), root / "runs" / keys.task_slug(task)
     if kind == "collect":
         from admitdiff.demos.collect import CollectConfig, collect
 
@@ -227,18 +248,21 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
             log(f"[{task}] not evaluating {name}: {runs_root / run} has no export (train it first)")
             return False
         evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
-                 out=results / f"{task}_{name}", video=True, progress=not quiet)
+                 out=results / f"{keys.task_slug(task)}_{name}", video=not keys.is_robosuite(task),
+                 progress=not quiet)
     return True
 
 
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
-              log=print, stages: tuple[str, ...] = STAGES, quiet: bool = False) -> dict:
+              log=print, stages: tuple[str, ...] = STAGES, quiet: bool = False,
+              methods: tuple[str, ...] = tuple(EVALS)) -> dict:
     """Run (or resume) the study; returns {"report": path, "results": folder of the cells, "timings": this
     run's stage seconds, "all_timings": every run's (also in ``<root>/timings.json``), "summaries": {...}}.
 
     ``stages`` (a subset of :data:`STAGES`) runs only those stages, e.g. ("collect", "train") to train now and
     evaluate later (a later stage needs the earlier ones' outputs on disk). The report covers whatever
-    results exist. One overall progress line (``admitdiff.progress``) shows the stages done, the elapsed time
+    results exist. ``methods`` (a subset of :data:`EVALS`) evaluates only those and trains only the runs they
+    need (:func:`runs_for`). One overall progress line (``admitdiff.progress``) shows the stages done, the elapsed time
     and the time left; ``quiet`` also turns off each stage's own bars and the third-party messages a user can
     do nothing about (``admitdiff demo``)."""
     bad = sorted(set(stages) - set(STAGES))
@@ -260,7 +284,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         timings[stage] = all_timings[stage] = round(seconds, 1)
         atomic_write_bytes(timings_path, json.dumps(all_timings, indent=1).encode())
 
-    plan = _pending(tasks, preset, root, results, tuple(stages))
+    plan = _pending(tasks, preset, root, results, tuple(stages), tuple(methods))
     progress = StudyProgress([p[0] for p in plan], desc=f"study {preset.name}", log=log)
     try:
         for stage, kind, task, name in plan:
@@ -270,8 +294,8 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
                     record(f"{task}/{kind}" + (f"/{name}" if name else ""), time.perf_counter() - t0)
     finally:
         progress.close()
-    summaries = {f"{t}/{m}": json.loads((results / f"{t}_{m}" / "summary.json").read_text())
-                 for t in tasks for m in EVALS if (results / f"{t}_{m}" / "summary.json").is_file()}
+    cell = lambda t, m: results / f"{keys.task_slug(t)}_{m}" / "summary.json"  # noqa: E731
+    summaries = {f"{t}/{m}": json.loads(cell(t, m).read_text()) for t in tasks for m in EVALS if cell(t, m).is_file()}
     report = build_report([results], results / "report")   # lists what is missing when a stage was left out
     return {"report": str(report), "results": str(results), "timings": timings, "all_timings": all_timings,
             "summaries": summaries}

@@ -2,7 +2,7 @@
 
     python tools/reproduce.py [--tasks insertion door drawer wipe draw] [--vision] [--out runs/study]
                               [--preset study|long|full] [--results-md docs/results_study.md]
-                              [--stages collect train eval]
+                              [--stages collect train eval] [--methods dp cp admitdiff_wo_fc admitdiff]
 
 Low-dimensional observations by default (CPU-sized); ``--vision`` trains on the task's cameras instead.
 Resumable: every finished cell (store, training run, evaluation) is skipped on a rerun, so an interrupted
@@ -25,10 +25,11 @@ from pathlib import Path
 def main() -> None:
     from admitdiff import keys
     from admitdiff.evaluation.report import report_markdown
-    from admitdiff.pipeline import PRESETS, STAGES, run_study
+    from admitdiff.pipeline import EVALS, PRESETS, STAGES, run_study
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument("--tasks", nargs="+", default=list(keys.TASKS), choices=list(keys.TASKS))
+    ap.add_argument("--tasks", nargs="+", default=list(keys.TASKS), choices=list(keys.ALL_TASKS),
+                    help="tasks (default: the paper's five; robosuite:wipe, robosuite:door: robosuite's own, reported apart)")
     ap.add_argument("--preset", default="study", choices=sorted(PRESETS),
                     help="study: CPU-sized (the default, what docs/results.md reports); long: the study with 3x the "
                          "teacher and DP steps; full: larger networks")
@@ -38,12 +39,14 @@ def main() -> None:
                     help="generated results file (default docs/results_study.md, with --vision _vision.md)")
     ap.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),
                     help="run only these stages (e.g. collect train now, eval later); finished cells are skipped")
+    ap.add_argument("--methods", nargs="+", default=list(EVALS), choices=list(EVALS),
+                    help="evaluate only these methods (and train only the runs they need)")
     args = ap.parse_args()
     args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
     preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision)
     t0 = time.perf_counter()
-    res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages))
+    res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods))
     wall = time.perf_counter() - t0
     total = sum(res["all_timings"].values())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -55,7 +58,7 @@ def main() -> None:
     md = [
         "# admitdiff: reproduced results (simulation)", "",
         f"Produced by `python tools/reproduce.py --preset {args.preset}{' --vision' if args.vision else ''} "
-        f"--tasks {' '.join(args.tasks)}` at commit `{commit}`; the stages took {total / 60:.1f} min in all "
+        f"--tasks {' '.join(args.tasks)} --methods {' '.join(args.methods)}` at commit `{commit}`; the stages took {total / 60:.1f} min in all "
         f"(summed over every run of this study folder, `timings.json`; this invocation: {wall / 60:.1f} min).", "",
         "Seeds: demonstrations use world seeds 0..episodes-1 per task; evaluation worlds are drawn from seed 0 "
         "(every world seed >= 1,000,000, see each run's meta.json).", "",

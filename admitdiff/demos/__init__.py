@@ -12,16 +12,18 @@ from admitdiff.demos.door import DoorDemonstrator
 from admitdiff.demos.drawer import DrawerDemonstrator
 from admitdiff.demos.draw import DrawDemonstrator
 from admitdiff.demos.insertion import InsertionDemonstrator
+from admitdiff.demos.robosuite_wipe import RobosuiteWipeDemonstrator
 from admitdiff.demos.wipe import WipeDemonstrator
 
 DEMONSTRATORS: dict[str, type[Demonstrator]] = {
     cls.task_name: cls for cls in (DoorDemonstrator, DrawerDemonstrator, InsertionDemonstrator, WipeDemonstrator,
-                                   DrawDemonstrator)
+                                   DrawDemonstrator, RobosuiteWipeDemonstrator)
 }
 
 __all__ = [
     "DEMONSTRATORS", "Demonstrator", "DemoNoise", "EpisodeRecord", "run_episode", "make_sim", "demo_env", "observation",
     "DoorDemonstrator", "DrawerDemonstrator", "InsertionDemonstrator", "WipeDemonstrator", "DrawDemonstrator",
+    "RobosuiteWipeDemonstrator",
     "PHASES",
     "DEMO_POINT", "DEMO_GAINS", "DEMO_PHASE", "TRACE_LIMITS", "TRACE_KEYS", "LIMIT_NAMES",
 ]

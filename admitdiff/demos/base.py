@@ -135,9 +135,9 @@ class Demonstrator(ABC):
     force_axis: ClassVar[int] = 2
 
     def __init__(self, sim, rng: np.random.Generator, noise: DemoNoise | None = None):
-        if sim.task.name != self.task_name:
-            raise ValueError(f"{type(self).__name__} demonstrates {self.task_name!r}, got a sim of task {sim.task.name!r}")
-        self.sim, self.task, self.rng = sim, sim.task, rng
+        if sim.task_name != self.task_name:
+            raise ValueError(f"{type(self).__name__} demonstrates {self.task_name!r}, got a sim of task {sim.task_name!r}")
+        self.sim, self.task, self.rng = sim, getattr(sim, "task", None), rng
         self.noise = noise if noise is not None else DemoNoise()
         self.force_scale = float(rng.uniform(*self.noise.force_scale))
         self.done = False
@@ -288,15 +288,22 @@ DEMO_OBS_KEYS = (keys.EE_POS, keys.EE_ROT6D, keys.FINGERS, keys.WRENCH, keys.WRE
 
 
 def demo_env(sim, mode: str = "admittance", max_seconds: float | None = None):
-    """The execution path of demonstrations over a built ``TaskSim``: ``TransformedEnv(AdmitDiffEnv,
-    ChunkExecution(action_horizon=1))``: one reactive decision per 10 Hz step, run to the demonstrator's end
-    (no termination on success). The env does not close ``sim`` (a collection worker reuses it)."""
+    """The execution path of demonstrations over a built ``TaskSim`` (or ``RobosuiteSim``):
+    ``TransformedEnv(AdmitDiffEnv, ChunkExecution(action_horizon=1))`` (``RobosuiteEnv`` for a robosuite
+    task): one reactive decision per 10 Hz step, run to the demonstrator's end (no termination on success).
+    The env does not close ``sim`` (a collection worker reuses it)."""
     from torchrl.envs import TransformedEnv
 
-    from admitdiff.envs.base import AdmitDiffEnv
     from admitdiff.envs.transforms import ChunkExecution
 
-    base = AdmitDiffEnv(sim.task.name, sim=sim, end_on_success=False, max_seconds=max_seconds)
+    if keys.is_robosuite(sim.task_name):
+        from admitdiff.envs.robosuite_env import RobosuiteEnv
+
+        base = RobosuiteEnv(sim.task_name, sim=sim, end_on_success=False, max_seconds=max_seconds)
+    else:
+        from admitdiff.envs.base import AdmitDiffEnv
+
+        base = AdmitDiffEnv(sim.task_name, sim=sim, end_on_success=False, max_seconds=max_seconds)
     return TransformedEnv(base, ChunkExecution(mode=mode, action_horizon=1))
 
 
@@ -312,16 +319,23 @@ def _demo_class(task_name: str) -> type[Demonstrator]:
     from admitdiff.demos import DEMONSTRATORS  # registry lives in the package (imports every demo module)
 
     if task_name not in DEMONSTRATORS:
-        if task_name in keys.TASKS:
+        if task_name in keys.ALL_TASKS:
             raise NotImplementedError(f"no demonstrator for task {task_name!r} yet; available: {sorted(DEMONSTRATORS)}")
-        raise ValueError(f"unknown task {task_name!r}; choices are {list(keys.TASKS)} "
+        raise ValueError(f"unknown task {task_name!r}; choices are {list(keys.ALL_TASKS)} "
                          f"(demonstrators exist for {sorted(DEMONSTRATORS)})")
     return DEMONSTRATORS[task_name]
 
 
 def make_sim(task_name: str, render: bool = False, **kw):
-    """A TaskSim for ``task_name`` (no cameras unless ``render``)."""
+    """A TaskSim for ``task_name`` (no cameras unless ``render``); a RobosuiteSim for a robosuite task
+    (low-dimensional only)."""
     _demo_class(task_name)  # fail on an unknown task before building anything
+    if keys.is_robosuite(task_name):
+        if render:
+            raise ValueError(f"{task_name}: robosuite tasks are collected without cameras here (low-dimensional)")
+        from admitdiff.envs.robosuite_env import RobosuiteConfig, RobosuiteSim, robosuite_name
+
+        return RobosuiteSim(RobosuiteConfig.load(robosuite_name(task_name)))
     from admitdiff.sim.tasks.base import TaskSim
 
     return TaskSim(task_name, render=render, cameras=None if render else (), **kw)
@@ -345,9 +359,9 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
     seed = int(seed)
     if sim is None:
         sim = make_sim(task_name, render=render)
-    elif sim.task.name != task_name:
-        raise ValueError(f"run_episode({task_name!r}): the given sim runs task {sim.task.name!r}")
-    if render and sim.cameras is None:
+    elif sim.task_name != task_name:
+        raise ValueError(f"run_episode({task_name!r}): the given sim runs task {sim.task_name!r}")
+    if render and getattr(sim, "cameras", None) is None:
         raise ValueError("run_episode(render=True) needs a sim built with cameras (make_sim(task, render=True))")
     env = demo_env(sim, mode, max_seconds)
     env.base_env.seed_next_episode(seed)
@@ -372,7 +386,7 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
         row.update({k: nxt.get(k).numpy() for k in TRACE_KEYS})       # (n_sub, 3) each: Ta = 1
         for k, v in row.items():
             rows.setdefault(k, []).append(v)
-        failure = sim.task.failure(sim)
+        failure = sim.failure()
         peak = float(np.abs(row[keys.TRACE_FORCE]).max())
         if failure is None and not peak < UNSTABLE_FORCE_N:   # also catches NaN
             failure = f"unstable: the wrist force reached {peak:.0f} N (> {UNSTABLE_FORCE_N:.0f} N)"

@@ -45,8 +45,11 @@ class CollectConfig:
         from admitdiff import keys
         from admitdiff.errors import UserError
 
-        if self.task not in keys.TASKS:
-            raise UserError(f"collect: unknown task {self.task!r}; choices are {list(keys.TASKS)}")
+        from admitdiff.demos import DEMONSTRATORS
+
+        if self.task not in DEMONSTRATORS:
+            raise UserError(f"collect: no scripted demonstrator for task {self.task!r}; choices are "
+                            f"{sorted(DEMONSTRATORS)}")
         if self.episodes < 1:
             raise UserError(f"collect: episodes must be >= 1, got {self.episodes}")
         if self.workers < 1:
@@ -54,7 +57,7 @@ class CollectConfig:
         if not (0 <= self.seed and self.seed + 10 * self.episodes < EVAL_SEED_BASE):
             raise UserError(f"collect: seeds must stay in [0, {EVAL_SEED_BASE}) (evaluation seeds start there)")
         if self.out is None:
-            self.out = str(Path("data") / self.task)
+            self.out = str(Path("data") / keys.task_slug(self.task))
 
 
 def _store_episode(store, record, drop_failed: bool) -> bool:
@@ -97,9 +100,9 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     from tqdm import tqdm
 
     from admitdiff.data import EpisodeStore
-    from admitdiff.sim.tasks.base import load_task_config
+    from admitdiff.envs import task_config
 
-    load_task_config(cfg.task)   # a bad task YAML is refused before the store is created
+    task_config(cfg.task)   # a bad task YAML is refused before the store is created
     store = EpisodeStore.open_or_create(cfg.out, cfg.task)
     have = store.num_episodes
     done_seeds = store.completed_seeds()

@@ -43,17 +43,21 @@ class ExecutionEnv(EnvBase):
 
     A subclass sets ``self.sim`` (``robot``, ``object_state()``, ``success()``, ``failure()``, ``close()``),
     ``self.executor``, ``self.max_steps``, then calls ``_make_specs``; it may add observation keys through
-    ``_extra_specs`` / ``_extra_obs`` and randomizes the world in ``_reset_world(seed)``.
+    ``_extra_specs`` / ``_extra_obs`` and builds the world of a world seed in ``_reset_world(seed)``. Every
+    reset's world seed is the one named by ``seed_next_episode`` or else drawn from the env's RNG (seeded by
+    ``set_seed``) in [EPISODE_SEED_MIN, 2^31), and observed as ``episode_seed``.
     ``ChunkExecution`` sets the execution mode through :meth:`set_execution_mode` (the one place it is set).
     """
 
     batch_locked = True
 
-    def __init__(self, device: str = "cpu", end_on_success: bool = True):
+    def __init__(self, device: str = "cpu", end_on_success: bool = True, seed: int | None = None):
         super().__init__(device=device, batch_size=torch.Size([]))
         self._t = 0
         self._succeeded = False
         self.end_on_success = bool(end_on_success)
+        self._rng = np.random.default_rng(seed)   # the stream the episodes' world seeds are drawn from
+        self.episode_seed = -1
 
     # the execution settings the transform drives
     def set_execution_mode(self, mode: str) -> None:
@@ -77,8 +81,11 @@ class ExecutionEnv(EnvBase):
     def _extra_obs(self) -> dict[str, torch.Tensor]:
         return {}
 
-    def _reset_world(self, seed: int | None) -> None:
+    def _reset_world(self, seed: int) -> None:
         raise NotImplementedError
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
 
     def _finger_spec(self):
         return Unbounded(shape=(keys.FINGER_DIM,), dtype=torch.float64)
@@ -96,6 +103,7 @@ class ExecutionEnv(EnvBase):
             keys.OBJECT_STATE: Unbounded(shape=(int(np.asarray(self.sim.object_state()).shape[0]),), dtype=f64),
             keys.SUCCESS: Bounded(low=0, high=1, shape=(1,), dtype=torch.bool),
             keys.TRACE_LIMITS: Unbounded(shape=(len(keys.LIMIT_NAMES),), dtype=torch.int64),
+            EPISODE_SEED: Unbounded(shape=(1,), dtype=torch.int64),
             **self._extra_specs(),
         }
         for k in TRACE_KEYS:
@@ -123,6 +131,7 @@ class ExecutionEnv(EnvBase):
             keys.WRENCH_EE: _f64(r.wrench("ee"), copy=True),
             keys.OBJECT_STATE: _f64(self.sim.object_state(), copy=True),
             keys.SUCCESS: _flag(self._succeeded),
+            EPISODE_SEED: torch.from_numpy(np.array([self.episode_seed], np.int64)),
             **self._extra_obs(),
         }
         if trace is None:
@@ -146,7 +155,10 @@ class ExecutionEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         seed, self._next_seed = self._next_seed, None
-        self._reset_world(seed)
+        if seed is None:
+            seed = int(self._rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
+        self.episode_seed = int(seed)
+        self._reset_world(self.episode_seed)
         self.executor.reset()
         # the first knot asks for no force, not for the sensor's noise at rest
         self.executor.last_point[keys.ACTION_FORCE] = 0.0
@@ -218,7 +230,7 @@ class AdmitDiffEnv(ExecutionEnv):
                  low_dim: bool = False, seed: int | None = None, device: str = "cpu", sim=None,
                  end_on_success: bool = True, max_seconds: float | None = None,
                  admittance_overrides: dict | None = None):
-        super().__init__(device=device, end_on_success=end_on_success)
+        super().__init__(device=device, end_on_success=end_on_success, seed=seed)
         from admitdiff.control.admittance import AdmittanceConfig
         from admitdiff.sim.tasks.base import TaskConfig, TaskSim
 
@@ -238,29 +250,21 @@ class AdmitDiffEnv(ExecutionEnv):
         self.executor = Executor(self.sim, AdmittanceConfig.from_dict(adm))
         seconds = cfg.episode_seconds if max_seconds is None else float(max_seconds)
         self.max_steps = max(1, int(round(seconds / keys.POLICY_DT)))
-        self._rng = np.random.default_rng(seed)
-        self.episode_seed = -1
         self.params: dict[str, float] = {}
         self._make_specs()
 
     def _extra_specs(self) -> dict:
         s = self.sim.scene_cfg.image_size
-        out = {EPISODE_SEED: Unbounded(shape=(1,), dtype=torch.int64)}
+        out = {}
         for cam in self.cameras:
             out[keys.CAMERA_KEYS[cam]] = Bounded(low=0, high=255, shape=(3, s, s), dtype=torch.uint8)
         return out
 
     def _extra_obs(self) -> dict[str, torch.Tensor]:
-        out = {EPISODE_SEED: torch.tensor([self.episode_seed], dtype=torch.int64)}
+        out = {}
         for cam, img in self.sim.render().items():
             out[keys.CAMERA_KEYS[cam]] = torch.from_numpy(img)
         return out
 
-    def _reset_world(self, seed: int | None) -> None:
-        if seed is None:
-            seed = int(self._rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
-        self.episode_seed = int(seed)
-        self.params = self.sim.reset(seed=self.episode_seed)
-
-    def _set_seed(self, seed: int | None) -> None:
-        self._rng = np.random.default_rng(seed)
+    def _reset_world(self, seed: int) -> None:
+        self.params = self.sim.reset(seed=seed)

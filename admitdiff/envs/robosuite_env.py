@@ -104,6 +104,29 @@ OBJECT_OBSERVABLES = {
     "Door": ("door_pos", "handle_pos", "hinge_qpos", "handle_qpos"),
     "Wipe": ("proportion_wiped", "wipe_radius", "wipe_centroid"),
 }
+# Wipe's OBJECT_STATE then holds the next NEXT_DIRT unwiped markers along robosuite's dirt path (3 each, m, world):
+# the dirt a person sees, in the order it was laid. robosuite's condensed observables (centroid and radius of
+# what is left) do not say where the path runs, so no policy could follow it from them.
+NEXT_DIRT = 3
+ADMITDIFF_NAMES = {"robosuite:door": "Door", "robosuite:wipe": "Wipe"}   # keys.ROBOSUITE_TASKS -> robosuite class
+# named OBJECT_STATE entries (indices)
+DOOR_HINGE = 6            # Door: hinge_qpos, rad (success: > 0.3 rad)
+WIPE_PROPORTION = 0       # Wipe: proportion_wiped, fraction of the markers wiped (success: 1.0)
+WIPE_NEXT_DIRT = slice(5, 5 + 3 * NEXT_DIRT)   # Wipe: the next dirt markers, (NEXT_DIRT * 3,) m, world
+
+
+def object_state_dim(task: str) -> int:
+    """Length of ``object_state`` on ``task`` (Door 8, Wipe 5 + 3 NEXT_DIRT), without building the env."""
+    return {"Door": 8, "Wipe": 5 + 3 * NEXT_DIRT}[robosuite_name(task)]
+
+
+def robosuite_name(task: str) -> str:
+    """robosuite's class name ("Door" / "Wipe") of ``task``, given as that name or as admitdiff's task name."""
+    name = ADMITDIFF_NAMES.get(task, task)
+    if name not in ROBOSUITE_TASKS:
+        raise ValueError(f"unknown robosuite task {task!r}; choices are {list(ADMITDIFF_NAMES)} "
+                         f"(or robosuite's names {list(ROBOSUITE_TASKS)})")
+    return name
 
 
 def _vec3(value, name: str) -> tuple[float, float, float]:
@@ -375,6 +398,11 @@ class RobosuiteSim:
         self._n = 0
 
     @property
+    def task_name(self) -> str:
+        """admitdiff's name of the task (``robosuite:door`` / ``robosuite:wipe``)."""
+        return "robosuite:" + self.cfg.task.lower()
+
+    @property
     def model(self) -> mujoco.MjModel:
         return self.env.sim.model._model
 
@@ -430,10 +458,35 @@ class RobosuiteSim:
         return None
 
     def object_state(self) -> np.ndarray:
-        """Low-dim object state: robosuite's object observables OBJECT_OBSERVABLES[task], concatenated (world frame)."""
+        """Low-dim object state: robosuite's object observables OBJECT_OBSERVABLES[task], concatenated (world
+        frame); Wipe then the next NEXT_DIRT unwiped markers (``dirt_ahead``)."""
         obs = self.env._get_observations(force_update=True)
-        return np.concatenate([np.atleast_1d(np.asarray(obs[name], dtype=np.float64))
-                               for name in OBJECT_OBSERVABLES[self.cfg.task]])
+        parts = [np.atleast_1d(np.asarray(obs[name], dtype=np.float64)) for name in OBJECT_OBSERVABLES[self.cfg.task]]
+        if self.cfg.task == "Wipe":
+            parts.append(self.dirt_ahead(NEXT_DIRT).ravel())
+        return np.concatenate(parts)
+
+    def dirt_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Wipe: (positions (N, 3) m world, wiped (N,) bool) of robosuite's markers in the order the path was laid."""
+        env, d = self.env, self.data
+        markers = env.model.mujoco_arena.markers
+        wiped = set(id(mk) for mk in env.wiped_markers)
+        pos = np.array([d.xpos[env.sim.model.body_name2id(mk.root_body)] for mk in markers], dtype=np.float64)
+        return pos, np.array([id(mk) in wiped for mk in markers], dtype=bool)
+
+    def dirt_ahead(self, n: int) -> np.ndarray:
+        """Wipe: (n, 3) m, world: the first n unwiped markers along the path; the last unwiped one repeated
+        when fewer are left, the path's last marker when all are wiped."""
+        pos, wiped = self.dirt_positions()
+        left = np.flatnonzero(~wiped)
+        idx = left[:n] if left.size else np.array([len(pos) - 1])
+        return pos[np.concatenate([idx, np.full(n - idx.size, idx[-1])])]
+
+    def check_warnings(self) -> dict[str, int]:
+        """MuJoCo's warning counters that fired (name -> count), as ``TaskSim.check_warnings``."""
+        from admitdiff.sim.simulator import mujoco_warnings
+
+        return mujoco_warnings(self.data)
 
     def close(self) -> None:
         self.env.close()
@@ -443,18 +496,24 @@ class RobosuiteEnv(ExecutionEnv):
     """robosuite ``Door`` / ``Wipe`` (UR5e), 10 Hz: one action point (28,) per step, 50 physics steps each."""
 
     def __init__(self, task: str, *, seed: int | None = None, device: str = "cpu",
-                 config: RobosuiteConfig | None = None, admittance_overrides: dict | None = None):
-        super().__init__(device=device)
-        if task not in ROBOSUITE_TASKS:
-            raise ValueError(f"unknown robosuite task {task!r}; choices are {list(ROBOSUITE_TASKS)}")
-        cfg = config if config is not None else RobosuiteConfig.load(task)
+                 config: RobosuiteConfig | None = None, admittance_overrides: dict | None = None,
+                 sim: RobosuiteSim | None = None, end_on_success: bool = True, max_seconds: float | None = None):
+        """``task``: "Door" / "Wipe" or "robosuite:door" / "robosuite:wipe". ``sim``: a built RobosuiteSim of
+        that task to reuse (a collection worker's; the env then does not close it). ``end_on_success=False``:
+        episodes run on after success (demonstrations). ``max_seconds``: time limit (default the config's)."""
+        super().__init__(device=device, end_on_success=end_on_success, seed=seed)
+        task = robosuite_name(task)
+        cfg = sim.cfg if sim is not None else config if config is not None else RobosuiteConfig.load(task)
         if cfg.task != task:
             raise ValueError(f"config is for {cfg.task!r}, env asked for {task!r}")
-        self.task_name, self.cfg = task, cfg
-        self.sim = RobosuiteSim(cfg, seed=seed)
+        self.cfg, self._owns_sim = cfg, sim is None
+        self.sim = sim if sim is not None else RobosuiteSim(cfg, seed=seed)
+        self.task_name = self.sim.task_name
         adm = AdmittanceConfig.from_dict(dict(cfg.admittance, **(admittance_overrides or {})))
         self.executor = Executor(self.sim, adm)  # the mode is ChunkExecution's
-        self.max_steps = int(round(cfg.episode_seconds / keys.POLICY_DT))
+        seconds = cfg.episode_seconds if max_seconds is None else float(max_seconds)
+        self.max_steps = int(round(seconds / keys.POLICY_DT))
+        self.params: dict[str, float] = {}   # no hidden world parameters of ours (robosuite draws its own)
         self._make_specs()
 
     def _finger_spec(self):
@@ -469,17 +528,14 @@ class RobosuiteEnv(ExecutionEnv):
         r = self.sim.robot
         return {GRIPPER_QPOS: torch.as_tensor(r.gripper_qpos())} if r._dof else {}
 
-    def _reset_world(self, seed: int | None) -> None:
-        if seed is not None:
-            self.sim.seed(seed)
+    def _reset_world(self, seed: int) -> None:
+        self.sim.seed(seed)   # robosuite's own generator: door placement, dirt path, joint noise
         self.sim.reset()
-
-    def _set_seed(self, seed: int | None) -> None:
-        self.sim.seed(seed)
 
 
 def make_robosuite_env(task: str, *, mode: str, action_horizon: int, **kw):
-    """robosuite ``task`` ("Door" / "Wipe", UR5e) on admitdiff's one execution path:
+    """robosuite ``task`` ("Door" / "Wipe" or "robosuite:door" / "robosuite:wipe", UR5e) on admitdiff's one
+    execution path:
     ``TransformedEnv(RobosuiteEnv(task), ChunkExecution(mode=mode, action_horizon=action_horizon))``.
 
     ``kw`` go to :class:`RobosuiteEnv` (seed, config, admittance_overrides, device).

@@ -26,7 +26,8 @@ from admitdiff.evaluation.metrics import CONTACT_THRESHOLD_N
 from admitdiff.evaluation.results import METHOD_LABELS, METHODS, RunResults, atomic_write_bytes
 
 TASK_LABELS = {"insertion": "Insertion", "door": "DoorOpening", "drawer": "Dragging", "wipe": "Wiping",
-               "draw": "Drawing"}
+               "draw": "Drawing", "robosuite:door": "robosuite Door", "robosuite:wipe": "robosuite Wipe"}
+PROGRESS_LABELS = {"robosuite:door": "final hinge angle (rad)", "robosuite:wipe": "markers wiped (fraction)"}
 
 
 def _plt():
@@ -90,6 +91,29 @@ def force_table(cells) -> str:
     return "\n".join(lines)
 
 
+def outside_table(cells) -> str:
+    """robosuite's tasks (outside benchmarks, not in the paper's averages): success by robosuite's own
+    ``_check_success``, how far the task got (``task_progress``), contact force and tracking, per method."""
+    lines = ["| Task | Method | Success (robosuite's criterion) | Progress at the end | Contact force mean ± std (N) "
+             "| Peak (N) | RMSE contact (N) | Force-limit hits (substeps) |", "|---|---|---|---|---|---|---|---|"]
+    for t, m, s in _summaries(cells, keys.ROBOSUITE_TASKS):
+        lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_fmt_rate(s)} | "
+                     f"{_num(s.get('task_progress', math.nan), '.2f')} {PROGRESS_LABELS[t]} | "
+                     f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_std_n'], '.1f')} | "
+                     f"{_num(s['force_peak_n'], '.1f')} | {_num(s['tracking_rmse_n'], '.2f')} | "
+                     f"{_num(s['force_limit_hits'], '.0f')} |")
+    return "\n".join(lines)
+
+
+def _summaries(cells, tasks):
+    """(task, method, summary) of every cell present, tasks in ``tasks`` order, methods in METHODS order."""
+    for t in tasks:
+        for m in METHODS:
+            r = cells.get((t, m))
+            if r is not None:
+                yield t, m, r.summary()
+
+
 def _num(x: float, fmt: str) -> str:
     return format(x, fmt) if isinstance(x, (int, float)) and math.isfinite(x) else "–"
 
@@ -101,17 +125,12 @@ def tracking_table(cells) -> str:
     lines = ["| Task | Method | RMSE contact (N) | RMSE steady pull (N) | Chatter > 5 Hz (N^2) | Force-limit hits "
              "(substeps) | p_d step hand-over / inside (mm) | F_d step hand-over / inside (N) |",
              "|---|---|---|---|---|---|---|---|"]
-    for t in keys.TASKS:
-        for m in METHODS:
-            r = cells.get((t, m))
-            if r is None:
-                continue
-            s = r.summary()
-            lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_num(s['tracking_rmse_n'], '.2f')} | "
-                         f"{_num(s['steady_rmse_n'], '.2f')} | {_num(s['chatter_n2'], '.2f')} | "
-                         f"{_num(s['force_limit_hits'], '.0f')} | {_num(1e3 * s['handover_pd_m'], '.2f')} / "
-                         f"{_num(1e3 * s['inside_pd_m'], '.2f')} | {_num(s['handover_fd_n'], '.2f')} / "
-                         f"{_num(s['inside_fd_n'], '.2f')} |")
+    for t, m, s in _summaries(cells, keys.TASKS):
+        lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_num(s['tracking_rmse_n'], '.2f')} | "
+                     f"{_num(s['steady_rmse_n'], '.2f')} | {_num(s['chatter_n2'], '.2f')} | "
+                     f"{_num(s['force_limit_hits'], '.0f')} | {_num(1e3 * s['handover_pd_m'], '.2f')} / "
+                     f"{_num(1e3 * s['inside_pd_m'], '.2f')} | {_num(s['handover_fd_n'], '.2f')} / "
+                     f"{_num(s['inside_fd_n'], '.2f')} |")
     return "\n".join(lines)
 
 
@@ -281,6 +300,8 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
     md += ["## Contact force (N, mean ± std of per-episode contact-only means)", "", force_table(cells), ""]
     md += ["## Force tracking, chatter and chunk hand-overs (means over episodes; – where not measured)", "",
            tracking_table(cells), ""]
+    if any(t in keys.ROBOSUITE_TASKS for t, _ in cells):
+        md += ["## Outside benchmarks: robosuite's own tasks (not in the averages above)", "", outside_table(cells), ""]
     for title, path in (("Contact force per task and method", plot_force_boxes(cells, out)),
                         ("Force tracking on Dragging (drawer)", plot_drawer_tracking(cells, out)),
                         ("DoorOpening force over time", plot_door_force_over_time(cells, out))):

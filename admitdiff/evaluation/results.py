@@ -30,7 +30,10 @@ EPISODE_FIELDS = ("seed", "success", "duration_s", "contact_fraction", "force_me
 # absent from results written before them, so they are read and summarized as NaN there
 TRACKING_FIELDS = ("steady_rmse_n", "steady_fraction", "chatter_n2", "force_limit_hits", "handover_pd_m",
                    "inside_pd_m", "handover_fd_n", "inside_fd_n")
-EPISODE_FIELDS = EPISODE_FIELDS + TRACKING_FIELDS
+# the task's progress coordinate at the episode's end (rollout.task_progress: drawer opening m, door hinge rad,
+# insertion depth m, robosuite:door hinge rad, robosuite:wipe fraction of the markers wiped); NaN where none
+PROGRESS_FIELDS = ("task_progress",)
+EPISODE_FIELDS = EPISODE_FIELDS + TRACKING_FIELDS + PROGRESS_FIELDS
 METHODS = ("dp", "cp", "admitdiff_wo_fc", "admitdiff")
 METHOD_LABELS = {"dp": "Diffusion policy", "cp": "Consistency policy", "admitdiff_wo_fc": "AdmitDiff w/o FC",
                  "admitdiff": "AdmitDiff (ours)"}
@@ -99,7 +102,7 @@ def summarize(rows: list[dict]) -> dict:
         "jerk_rms": _nanmean(r["jerk_rms"] for r in rows),
         "latency_ms_p50": _nanmean(r["latency_ms_p50"] for r in rows),
         "duration_s": _nanmean(r["duration_s"] for r in rows),
-        **{k: _nanmean(r.get(k, math.nan) for r in rows) for k in TRACKING_FIELDS},
+        **{k: _nanmean(r.get(k, math.nan) for r in rows) for k in TRACKING_FIELDS + PROGRESS_FIELDS},
     }
 
 

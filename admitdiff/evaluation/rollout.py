@@ -51,11 +51,12 @@ def _git_commit() -> str | None:
         return None
 
 
-def _make_env(task: str, mode: str, action_horizon: int, cameras: tuple[str, ...], image_size: int):
+def _make_env(task: str, mode: str, action_horizon: int, cameras: tuple[str, ...], image_size: int,
+              max_seconds: float | None = None):
     from admitdiff.envs import make_env
 
     return make_env(task, mode=mode, action_horizon=action_horizon, low_dim=not cameras,
-                    cameras=cameras or None, image_size=image_size)
+                    cameras=cameras or None, image_size=image_size, max_seconds=max_seconds)
 
 
 def _episodes_from_batches(batches: list[TensorDictBase], n_envs: int, quota: int) -> list[list[dict]]:
@@ -159,7 +160,8 @@ def episode_record(ep: list[TensorDictBase], mode: str, task: str | None = None
                         latencies_s=lat, mode=mode, moving=moving_mask(task, obj.numpy()),
                         force_limited=limits[:, keys.LIMIT_NAMES.index("force_limited")],
                         points=points, chunk_len=valid[0].numel())
-    row = {"seed": int(ep[0].get(EPISODE_SEED)[0].reshape(-1)[0]), **m.to_dict()}
+    row = {"seed": int(ep[0].get(EPISODE_SEED)[0].reshape(-1)[0]), **m.to_dict(),
+           "task_progress": task_progress(task, obj[-1].numpy())}
     frames = None
     if keys.IMAGE_GLOBAL in ep[0].keys():   # the reset image, then every executed step's
         imgs = [ep[0].get(keys.IMAGE_GLOBAL)[-1:]] + [n.get(keys.IMAGE_GLOBAL)[v] for n, v in zip(nxt, valid)]
@@ -181,6 +183,17 @@ def moving_mask(task: str | None, object_state: np.ndarray, substeps: int = keys
 PROGRESS_EPS = 1e-5   # per 0.1 s step, in the coordinate's unit (m, rad): above the physics' creep at rest
 
 
+def task_progress(task: str | None, object_state: np.ndarray) -> float:
+    """The task's progress coordinate in ``object_state`` (D,): drawer opening (m), door and robosuite:door
+    hinge angle (rad), insertion depth (m), robosuite:wipe fraction of its markers wiped; NaN for the
+    others (wipe, draw)."""
+    if task == "robosuite:wipe":
+        from admitdiff.envs.robosuite_env import WIPE_PROPORTION as index
+    else:
+        index = progress_index(task)
+    return math.nan if index is None else float(np.asarray(object_state)[int(index)])
+
+
 def progress_index(task: str | None) -> int | None:
     """The object_state index of the task's progress coordinate (increasing as the task is done), or None:
     drawer opening (m), door hinge angle (rad), insertion depth (m). Wipe and draw progress by discrete
@@ -191,6 +204,8 @@ def progress_index(task: str | None) -> int | None:
         from admitdiff.sim.tasks.door import HINGE_ANGLE as index
     elif task == "insertion":
         from admitdiff.sim.tasks.insertion import INSERTION_DEPTH as index
+    elif task == "robosuite:door":
+        from admitdiff.envs.robosuite_env import DOOR_HINGE as index
     else:
         return None
     return int(index)
@@ -198,18 +213,19 @@ def progress_index(task: str | None) -> int | None:
 
 def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, seed: int = 0,
                  cameras: tuple[str, ...] = (), image_size: int = 96, num_steps: int | None = None,
-                 progress: str | None = None) -> list[list[TensorDictBase]]:
+                 progress: str | None = None, max_seconds: float | None = None) -> list[list[TensorDictBase]]:
     """``trials`` episodes of an in-memory ``AdmitDiffPolicy`` on ``task`` through the chunk env (a collector
     over ``workers`` envs), world seeds drawn from ``seed``; each episode its list of chunk steps.
     ``progress``: a progress-bar label, or None for no bar."""
     from torchrl.envs import ParallelEnv, SerialEnv
 
     ta = policy.config.action_horizon
-    factory = functools.partial(_make_env, task, mode, ta, cameras, image_size)
+    factory = functools.partial(_make_env, task, mode, ta, cameras, image_size, max_seconds)
     env = ParallelEnv(workers, factory) if workers > 1 else SerialEnv(1, factory)
     env.set_seed(EPISODE_SEED_MIN + 1000 * seed)
     quota = math.ceil(trials / workers)
-    max_chunks = math.ceil(probe_seconds(task) / keys.POLICY_DT / ta) + 1
+    seconds = probe_seconds(task) if max_seconds is None else max_seconds
+    max_chunks = math.ceil(seconds / keys.POLICY_DT / ta) + 1
     batches = _collect(env, ChunkPolicy(policy=policy, seed=seed, num_steps=num_steps), workers, quota, max_chunks,
                        progress or "", progress is not None)
     return [ep for env_eps in _episodes_from_batches(batches, workers, quota) for ep in env_eps][:trials]
@@ -217,22 +233,25 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
 
 def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials: int = 20, workers: int = 1,
              video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
-             num_steps: int | None = None) -> dict:
-    """Evaluate an exported policy; returns the summary dict and writes the results folder."""
-    if task not in keys.TASKS:
-        raise UserError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
+             num_steps: int | None = None, max_seconds: float | None = None) -> dict:
+    """Evaluate an exported policy; returns the summary dict and writes the results folder.
+    ``max_seconds``: the episodes' time limit (s; default the task's ``episode_seconds``)."""
+    if task not in keys.ALL_TASKS:
+        raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
     if trials < 1 or workers < 1:
         raise UserError(f"trials and workers must be >= 1, got {trials} and {workers}")
+    if video and keys.is_robosuite(task):
+        raise UserError(f"video: {task} runs without cameras here (robosuite tasks are low-dimensional)")
     policy_dir = Path(policy_dir)
     policy, export_cfg, (env_cams, image_size) = _load_checked(task, policy_dir, video)
     ta = policy.config.action_horizon
     method = method_label(export_cfg, mode)
-    run = Path(out) if out else Path("results") / f"{task}_{method}"
+    run = Path(out) if out else Path("results") / f"{keys.task_slug(task)}_{method}"
     run.mkdir(parents=True, exist_ok=True)
 
     t0 = time.perf_counter()
     episodes = run_episodes(task, policy, mode, trials, workers, seed, env_cams, image_size, num_steps,
-                            f"eval {task}/{method}" if progress else None)
+                            f"eval {task}/{method}" if progress else None, max_seconds)
     wall = time.perf_counter() - t0
     n_envs = workers
 
@@ -252,6 +271,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     atomic_write_json(run / "meta.json", {
         "task": task, "method": method, "mode": mode, "policy": str(policy_dir.resolve()), "trials": trials,
         "workers": workers, "seed": seed, "episode_seeds": [r["seed"] for r in rows], "commit": _git_commit(),
+        "episode_seconds": probe_seconds(task) if max_seconds is None else max_seconds,
         "wall_s": round(wall, 1), "action_horizon": ta, "policy_batch": n_envs,
         "latency": "wall time of one batched forward pass over the workers' observations",
         "policy_config": export_cfg, "torch": torch.__version__})
@@ -259,9 +279,10 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
 
 
 def probe_seconds(task: str) -> float:
-    from admitdiff.sim.tasks.base import TaskConfig
+    """The task's episode time limit (s), from its YAML."""
+    from admitdiff.envs import task_config
 
-    return float(TaskConfig.load(task).episode_seconds)
+    return float(task_config(task).episode_seconds)
 
 
 def _write_mp4(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:

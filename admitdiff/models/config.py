@@ -25,8 +25,8 @@ from admitdiff import keys
 
 # Literal types let the CLI (jsonargparse) reject a bad name while parsing, listing the choices.
 CameraName = Literal["global", "palm"]
-TaskName = Literal["insertion", "door", "drawer", "wipe", "draw"]
-assert typing.get_args(CameraName) == keys.CAMERAS and typing.get_args(TaskName) == keys.TASKS
+TaskName = Literal["insertion", "door", "drawer", "wipe", "draw", "robosuite:door", "robosuite:wipe"]
+assert typing.get_args(CameraName) == keys.CAMERAS and typing.get_args(TaskName) == keys.ALL_TASKS
 
 METHODS = ("admitdiff", "dp", "cp")
 SAMPLERS = ("teacher", "student", "ddpm")
@@ -248,7 +248,7 @@ class PolicyConfig:
             raise ValueError(f"sampler={self.sampler!r} does not fit method={self.method!r}: dp uses 'ddpm', "
                              "admitdiff and cp use 'teacher' or 'student'")
         if self.task is not None:
-            _check_choice("task", self.task, keys.TASKS)
+            _check_choice("task", self.task, keys.ALL_TASKS)
         self.cameras = tuple(self.cameras)
         for cam in self.cameras:
             _check_choice("cameras[]", cam, keys.CAMERAS)

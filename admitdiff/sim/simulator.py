@@ -95,12 +95,13 @@ class RobotSim:
 
     def check_warnings(self) -> dict[str, int]:
         """MuJoCo runtime warnings raised so far (name -> count); empty when clean."""
-        out = {}
-        for i, w in enumerate(self.data.warning):
-            if w.number:
-                out[mujoco.mjtWarning(i).name] = int(w.number)
-        return out
+        return mujoco_warnings(self.data)
 
     def close(self) -> None:
         if self.cameras is not None:
             self.cameras.close()
+
+
+def mujoco_warnings(data: mujoco.MjData) -> dict[str, int]:
+    """MuJoCo's runtime warning counters of ``data`` that fired (name -> count); empty when clean."""
+    return {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(data.warning) if w.number}

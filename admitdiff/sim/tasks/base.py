@@ -224,6 +224,10 @@ class TaskSim(RobotSim):
         self.task.params = params
         return params
 
+    @property
+    def task_name(self) -> str:
+        return self.task.name
+
     def object_state(self) -> np.ndarray:
         return np.asarray(self.task.object_state(self), dtype=np.float64)
 
