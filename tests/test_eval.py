@@ -64,6 +64,16 @@ def test_eval_writes_results(exported, monkeypatch):
     assert len(list((root / "res_adm" / "traces").glob("ep_*.npz"))) == 2
 
 
+def test_video_cells_on_two_workers_finish(exported):
+    """Two rendering workers with a video: the workers start by spawn. Forked after the probe env had made its
+    EGL context, the first worker hung in its first render (the demo's cells never finished)."""
+    root, pol = exported
+    res = _eval(pol["admitdiff"], root / "res_video", "--workers", "2", "--video", "--seconds", "1")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert json.loads((root / "res_video" / "summary.json").read_text())["trials"] == 2
+    assert len(list((root / "res_video" / "videos").glob("ep_*.mp4"))) == 2   # the first episode of each env
+
+
 def test_wo_fc_label_and_incompatible_policy(exported):
     root, pol = exported
     res = _eval(pol["admitdiff"], root / "res_wo", "--mode", "position", "--trials", "1")
