@@ -130,7 +130,8 @@ def test_the_real_command_prints_one_line_and_debug_shows_the_traceback(tmp_path
 def test_help_shows_defaults_choices_and_version():
     out = subprocess.run([sys.executable, "-m", "admitdiff", "collect", "--help"], capture_output=True, text=True)
     assert out.returncode == 0
-    assert "{insertion,door,drawer,wipe,draw}" in out.stdout and "(default: 50)" in out.stdout
+    assert "{insertion,door,drawer,wipe,draw,robosuite:door,robosuite:wipe}" in out.stdout.replace("\n", "").replace(" ", "")
+    assert "(default: 50)" in out.stdout
     v = subprocess.run([sys.executable, "-m", "admitdiff", "--version"], capture_output=True, text=True)
     from admitdiff import __version__
     assert v.returncode == 0 and v.stdout.strip() == f"admitdiff {__version__}"

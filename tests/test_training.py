@@ -321,17 +321,19 @@ def _print_config(args: list[str]) -> str:
 
 def test_every_experiment_config_parses_and_is_consistent(monkeypatch):
     monkeypatch.chdir(REPO)
+    from admitdiff.envs import object_state_dim
+
     files = sorted((REPO / "conf" / "experiment").glob("*.yaml"))
-    assert len(files) == 25
+    assert len(files) == 5 * len(keys.ALL_TASKS)        # 5 training runs for each of our 5 and robosuite's 2
     run_dirs = set()
     for f in files:
         text = _print_config(["fit", "-c", str(f.relative_to(REPO))])
         assert not text.startswith("ERROR:"), (f.name, text[-2000:])
         cfg = yaml.safe_load(text)
-        task, method = f.stem.split("_", 1)
-        assert task in keys.TASKS and method in ("admitdiff_teacher", "admitdiff_student", "dp", "cp_teacher",
-                                                 "cp_student")
-        assert cfg["data"]["data_root"] == f"data/{task}"
+        task = next(t for t in sorted(keys.ALL_TASKS, key=len, reverse=True) if f.stem.startswith(keys.task_slug(t)))
+        slug, method = keys.task_slug(task), f.stem[len(keys.task_slug(task)) + 1:]
+        assert method in ("admitdiff_teacher", "admitdiff_student", "dp", "cp_teacher", "cp_student"), f.name
+        assert cfg["data"]["data_root"] == f"data/{slug}"
         # the data's obs keys and horizons are the policy's (WindowDataModule.use_policy): not in the YAML
         assert all(cfg["data"].get(k) is None for k in ("obs_keys", "obs_horizon", "pred_horizon",
                                                          "action_horizon"))
@@ -339,16 +341,20 @@ def test_every_experiment_config_parses_and_is_consistent(monkeypatch):
         init = cfg["model"]["init_args"]
         if method.endswith("student"):
             assert cfg["model"]["class_path"].endswith("StudentModule")
-            assert init["teacher_path"] == f"runs/{task}/{method.replace('student', 'teacher')}/export"
+            assert init["teacher_path"] == f"runs/{slug}/{method.replace('student', 'teacher')}/export"
             continue
         pol = init["policy"]
         assert pol["task"] == task and pol["method"] == method.split("_")[0]
         cams = [keys.CAMERA_KEYS[c] for c in pol["cameras"]]
         force = [keys.WRENCH] if pol["method"] == "admitdiff" else []
+        # robosuite's tasks run low-dimensional: no cameras, the task's object state instead
+        state = [keys.OBJECT_STATE] if keys.is_robosuite(task) else []
+        assert not (cams and state)
+        assert (pol.get("object_state_dim") or 0) == (object_state_dim(task) if state else 0)
         obs = list(PolicyConfig.from_dict(pol).obs_spec())
-        assert obs == cams + [keys.EE_POS, keys.EE_ROT6D, keys.FINGERS] + force
+        assert obs == cams + [keys.EE_POS, keys.EE_ROT6D, keys.FINGERS] + force + state
         assert pol["unet"]["multi_head"] == (pol["method"] == "admitdiff")
-    assert len(run_dirs) == 25
+    assert len(run_dirs) == len(files)
 
 
 def test_cli_rejects_a_bad_field_naming_it(tmp_path, monkeypatch):
