@@ -468,10 +468,13 @@ class RobosuiteSim:
 
     def dirt_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """Wipe: (positions (N, 3) m world, wiped (N,) bool) of robosuite's markers in the order the path was laid."""
-        env, d = self.env, self.data
+        env = self.env
         markers = env.model.mujoco_arena.markers
+        if getattr(self, "_marker_model", None) is not self.model:   # body ids: once per compiled model
+            self._marker_model = self.model
+            self._marker_bodies = np.array([env.sim.model.body_name2id(mk.root_body) for mk in markers])
         wiped = set(id(mk) for mk in env.wiped_markers)
-        pos = np.array([d.xpos[env.sim.model.body_name2id(mk.root_body)] for mk in markers], dtype=np.float64)
+        pos = self.data.xpos[self._marker_bodies].astype(np.float64)   # (N, 3) copy
         return pos, np.array([id(mk) in wiped for mk in markers], dtype=bool)
 
     def dirt_ahead(self, n: int) -> np.ndarray:
