@@ -24,14 +24,20 @@ episode by episode (in the order of ``episodes``), anchors ascending.
 
 The buffer (:func:`window_buffer`) is a TorchRL ``TensorDictReplayBuffer``: a ``LazyTensorStorage`` holding every
 step of the selected episodes (loaded once, hashes verified on that load; ``scratch_dir``: a ``LazyMemmapStorage``
-there instead, which ``tools/bench_train.py`` measures no faster, so training keeps the steps in RAM as before), a :class:`WindowSampler` that draws windows uniformly with replacement and turns them into
-storage rows (B, Tp) + the pad mask, and a storage read (:class:`WindowStorage`) that gathers the obs keys at the
+there instead, which ``tools/bench_train.py`` measures no faster, so training keeps the steps in RAM as before), a
+:class:`WindowSampler` that draws windows uniformly (without replacement within a step's global batch) and turns them
+into storage rows (B, Tp) + the pad mask, and a storage read (:class:`WindowStorage`) that gathers the obs keys at the
 first To rows of each window only and the action at all Tp (a plain TorchRL read gathers every key at every
 row: with images, 8x the bytes at To=2, Tp=16). ``buffer.sample()`` is one batch TensorDict of batch size [B]:
 the obs keys (B, To, ...), the action (B, Tp, D), ``keys.PAD_MASK`` (B, Tp), ``keys.EPISODE`` (B,),
 ``keys.STEP`` (B, Tp) (the episode step each window position was read from, after edge clamping) and TorchRL's
 ``"index"`` (B, Tp) (the storage rows). The sampler keeps no state between draws, so
 ``torchrl.data.ReplayBufferDataset`` streams it from DataLoader workers (each reseeded from the worker seed).
+
+Data-parallel training (docs/distributed.md): every rank holds the same generator and calls
+``sampler.set_rank(rank, world_size)``; each ``sample()`` then draws ONE global batch of world_size x B windows,
+distinct within the step, and returns slice ``[rank B, (rank + 1) B)`` of it. The ranks' windows are disjoint in
+every step, and one process with batch world_size x B draws the same windows in the same order.
 """
 
 from __future__ import annotations
@@ -72,7 +78,9 @@ def check_horizons(obs_horizon: int, pred_horizon: int, action_horizon: int) -> 
 
 
 class WindowSampler(Sampler):
-    """Draws training windows uniformly (with replacement) over episodes stored back to back.
+    """Draws training windows uniformly over episodes stored back to back: each step's global batch of
+    world_size x B windows without replacement (a uniform random subset in random order, ``torch.randperm``),
+    this rank's B of them returned (:meth:`set_rank`; one process: rank 0 of 1, the whole batch).
 
     Args:
         lengths: the length of each stored episode, in storage order (episode ``i`` occupies the rows after
@@ -82,6 +90,12 @@ class WindowSampler(Sampler):
     ``sample(storage, B)`` returns the storage rows (B, Tp) of B windows (edge steps repeated) and the info
     ``{keys.PAD_MASK: (B, Tp)}``; draws use the buffer's generator (``ReplayBuffer(generator=...)``). The
     row and mask tables of every window are built once (``num_windows`` x Tp).
+
+    Without replacement so that DDP ranks never train on the same window in a step (with replacement they would,
+    and the union would not be what one process of the global batch draws). A global batch larger than the
+    windows (a tiny store) takes consecutive permutations: every window at most ceil(world_size B / windows)
+    times per step, the ranks then sharing windows (``WindowDataModule`` warns). One permutation per step costs
+    O(windows): ~0.1 ms for 10^4 windows.
     """
 
     requires_shared_state = False    # draws depend on the generator only: DataLoader workers may copy it
@@ -100,6 +114,13 @@ class WindowSampler(Sampler):
             first += int(n_steps)
         self._rows = torch.cat(rows) if rows else torch.zeros(0, pred_horizon, dtype=torch.int64)
         self._real = torch.cat(real) if real else torch.zeros(0, pred_horizon, dtype=torch.bool)
+        self.rank, self.world_size = 0, 1
+
+    def set_rank(self, rank: int, world_size: int) -> None:
+        """Draw for ``world_size`` ranks and return rank ``rank``'s slice of every global batch."""
+        if world_size < 1 or not 0 <= rank < world_size:
+            raise ValueError(f"need 0 <= rank < world_size, got rank {rank}, world_size {world_size}")
+        self.rank, self.world_size = int(rank), int(world_size)
 
     @property
     def num_windows(self) -> int:
@@ -116,10 +137,17 @@ class WindowSampler(Sampler):
     def _take(self, windows: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         return self._rows.index_select(0, windows), {keys.PAD_MASK: self._real.index_select(0, windows)}
 
-    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def global_batch(self, size: int) -> torch.Tensor:
+        """``size`` window numbers (size,), distinct while ``size <= num_windows`` (then consecutive
+        permutations), from the buffer's generator: the step's global batch."""
         if self.num_windows == 0:
             raise RuntimeError("WindowSampler has no window to sample")
-        return self._take(torch.randint(self.num_windows, (batch_size,), generator=self._rng))
+        perms = [torch.randperm(self.num_windows, generator=self._rng) for _ in range(-(-size // self.num_windows))]
+        return torch.cat(perms)[:size]
+
+    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        windows = self.global_batch(batch_size * self.world_size)
+        return self._take(windows[self.rank * batch_size:(self.rank + 1) * batch_size])
 
     def _sampleable_count(self, storage, batch_size: int) -> int:
         return self.num_windows
@@ -142,7 +170,8 @@ class WindowSampler(Sampler):
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(num_windows={self.num_windows}, obs_horizon={self.obs_horizon}, "
-                f"pred_horizon={self.pred_horizon}, action_horizon={self.action_horizon})")
+                f"pred_horizon={self.pred_horizon}, action_horizon={self.action_horizon}, rank={self.rank}, "
+                f"world_size={self.world_size})")
 
 
 class _WindowReads:

@@ -37,6 +37,7 @@ from typing import Callable, Mapping
 import torch
 from torch import Tensor, nn
 
+from admitdiff.models import rng
 from admitdiff.models.edm import append_dims, edm_scalings, head_losses, heun_step, karras_sigmas
 
 # F(x_in, c_noise_t, cond, c_noise_s) -> network output
@@ -72,13 +73,13 @@ def ctm_grid(num_bins: int, sigma_min: float, sigma_max: float, rho: float,
     return karras_sigmas(num_bins, sigma_min, sigma_max, rho, append_zero=False, device=device)
 
 
-def sample_ctm_indices(batch: int, num_bins: int, ode_steps_max: int, generator: torch.Generator | None = None,
+def sample_ctm_indices(batch: int, num_bins: int, ode_steps_max: int, generator: rng.Generator = None,
                        device: torch.device | str | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """Grid indices (i_v, i_u, i_s), each (B,) long, with i_v < i_u <= i_s <= num_bins - 1 and
     i_u - i_v <= ode_steps_max; i.e. sigma_s <= sigma_u < sigma_v (index 0 = sigma_max).
     i_v ~ U{0..N-2}, i_s ~ U{i_v+1..N-1}, i_u ~ U{i_v+1..i_s}, then capped at i_v + ode_steps_max."""
     n = num_bins
-    u01 = torch.rand(3, batch, generator=generator, device=device)
+    u01 = rng.rand((3, batch), generator, dim=1, device=device)      # (3, B): the batch is axis 1
     i_v = (u01[0] * (n - 1)).long().clamp_max(n - 2)
     span_s = (n - 1 - i_v).float()                                  # choices for i_s: i_v+1 .. n-1
     i_s = i_v + 1 + (u01[1] * span_s).long().clamp_max(span_s.long() - 1)
@@ -107,14 +108,14 @@ def teacher_solve(teacher: BoundDenoiserFn, x_v: Tensor, grid: Tensor, i_v: Tens
 
 def ctm_losses(student: JumpFn, target: JumpFn, teacher: BoundDenoiserFn, x0: Tensor, grid: Tensor,
                ode_steps_max: int, head_slices: Mapping[str, slice], huber_c: float,
-               mask: Tensor | None = None, generator: torch.Generator | None = None) -> dict[str, Tensor]:
+               mask: Tensor | None = None, generator: rng.Generator = None) -> dict[str, Tensor]:
     """Per-head L_CTM, each (B,). ``student`` carries the gradient; ``target`` must have frozen parameters
     (it is NOT wrapped in no_grad for x_est: the student's jump flows through it)."""
     b = x0.shape[0]
     i_v, i_u, i_s = sample_ctm_indices(b, grid.shape[0], ode_steps_max, generator, x0.device)
     v, u, s = (grid[i].to(x0.dtype) for i in (i_v, i_u, i_s))
     sigma_min = grid[-1].to(x0.dtype).expand(b)
-    noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+    noise = rng.randn(x0.shape, generator, device=x0.device, dtype=x0.dtype)
     x_v = x0 + append_dims(v, x0.dim()) * noise                       # (B, T, D)
     x_u = teacher_solve(teacher, x_v, grid, i_v, i_u, ode_steps_max)  # (B, T, D), no grad
     est = target(student(x_v, v, s), s, sigma_min)                    # grad through student(...)
@@ -125,7 +126,7 @@ def ctm_losses(student: JumpFn, target: JumpFn, teacher: BoundDenoiserFn, x0: Te
 
 @torch.no_grad()
 def sample_ctm(jump: JumpFn, x_T: Tensor, sigmas: Tensor, gamma: float = 0.0,
-               generator: torch.Generator | None = None) -> Tensor:
+               generator: rng.Generator = None) -> Tensor:
     """CTM gamma-sampling (CTM Algorithm 1) through ``sigmas`` (descending, sigmas[0] = sigma_max,
     sigmas[-1] = sigma_min). ``[sigma_max, sigma_min]`` is the single-step sampler (1 evaluation).
 
@@ -146,7 +147,7 @@ def sample_ctm(jump: JumpFn, x_T: Tensor, sigmas: Tensor, gamma: float = 0.0,
         s = t_next if last else max(math.sqrt(max(1.0 - gamma * gamma, 0.0)) * t_next, end)
         x = jump(x, x.new_full((b,), t), x.new_full((b,), s))
         if not last and t_next > s:
-            z = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+            z = rng.randn(x.shape, generator, device=x.device, dtype=x.dtype)
             x = x + math.sqrt(t_next ** 2 - s ** 2) * z
     return x
 

@@ -17,6 +17,7 @@ from typing import Callable, Mapping
 import torch
 from torch import Tensor
 
+from admitdiff.models import rng
 from admitdiff.models.edm import append_dims
 
 # eps(x_k, k, cond) -> predicted noise
@@ -54,12 +55,12 @@ def q_sample(x0: Tensor, k: Tensor, noise: Tensor, schedule: DDPMSchedule) -> Te
 
 
 def ddpm_losses(eps_fn: EpsFn, x0: Tensor, cond: object, schedule: DDPMSchedule, head_slices: Mapping[str, slice],
-                mask: Tensor | None = None, generator: torch.Generator | None = None) -> dict[str, Tensor]:
+                mask: Tensor | None = None, generator: rng.Generator = None) -> dict[str, Tensor]:
     """DDPM simple loss (Eq. 14): ||eps - eps_hat(x_k, k)||^2, k ~ U{0..T-1}; per head the mean over the
     head's (T, D_h) entries (padded steps excluded). Returns name -> (B,)."""
     b = x0.shape[0]
-    k = torch.randint(0, schedule.num_steps, (b,), generator=generator, device=x0.device)
-    noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+    k = rng.randint(0, schedule.num_steps, (b,), generator, device=x0.device)
+    noise = rng.randn(x0.shape, generator, device=x0.device, dtype=x0.dtype)
     eps_hat = eps_fn(q_sample(x0, k, noise, schedule), k, cond)
     m = torch.ones(x0.shape[:2], dtype=x0.dtype, device=x0.device) if mask is None else mask.to(x0.dtype)
     out = {}
@@ -77,7 +78,7 @@ def inference_timesteps(num_train_steps: int, num_inference_steps: int) -> list[
 
 
 def ddpm_step(eps_hat: Tensor, k: int, k_prev: int, x_k: Tensor, schedule: DDPMSchedule, clip: bool = True,
-              generator: torch.Generator | None = None) -> Tensor:
+              generator: rng.Generator = None) -> Tensor:
     """Ancestral step x_k -> x_{k_prev} (k_prev = -1: the final step to x_0) through the posterior
     q(x_prev | x_k, x0_hat) (DDPM Eqs. 6-7), with x0_hat = (x_k - sqrt(1 - ab_k) eps_hat) / sqrt(ab_k)."""
     ab = schedule.alphas_cumprod
@@ -92,13 +93,13 @@ def ddpm_step(eps_hat: Tensor, k: int, k_prev: int, x_k: Tensor, schedule: DDPMS
     if k_prev < 0:
         return mean
     var = (1 - ab_prev) / (1 - ab_t) * beta_t
-    z = torch.randn(x_k.shape, generator=generator, device=x_k.device, dtype=x_k.dtype)
+    z = rng.randn(x_k.shape, generator, device=x_k.device, dtype=x_k.dtype)
     return mean + math.sqrt(max(var, 1e-20)) * z
 
 
 @torch.no_grad()
 def sample_ddpm(eps_fn: EpsFn, x_T: Tensor, cond: object, schedule: DDPMSchedule, num_inference_steps: int,
-                clip: bool = True, generator: torch.Generator | None = None) -> Tensor:
+                clip: bool = True, generator: rng.Generator = None) -> Tensor:
     """Ancestral sampling from x_T ~ N(0, I) over ``num_inference_steps`` (each one network evaluation)."""
     steps = inference_timesteps(schedule.num_steps, num_inference_steps)
     x = x_T

@@ -36,6 +36,8 @@ from typing import Callable, Mapping
 import torch
 from torch import Tensor
 
+from admitdiff.models import rng
+
 # F(x_in, c_noise, cond) -> network output; D(x, sigma, cond) -> denoised sample
 NetFn = Callable[[Tensor, Tensor, object], Tensor]
 DenoiserFn = Callable[[Tensor, Tensor, object], Tensor]
@@ -86,11 +88,10 @@ def edm_denoise(net: NetFn, x: Tensor, sigma: Tensor, cond: object, sigma_data: 
     return c_skip * x + c_out * net(c_in * x, c_noise, cond)
 
 
-def sample_training_sigmas(batch: int, p_mean: float = -1.2, p_std: float = 1.2,
-                           generator: torch.Generator | None = None, device: torch.device | str | None = None
-                           ) -> Tensor:
+def sample_training_sigmas(batch: int, p_mean: float = -1.2, p_std: float = 1.2, generator: rng.Generator = None,
+                           device: torch.device | str | None = None) -> Tensor:
     """EDM Table 1 training noise distribution: ln(sigma) ~ N(P_mean, P_std^2). -> (B,)"""
-    return (torch.randn(batch, generator=generator, device=device) * p_std + p_mean).exp()
+    return (rng.randn((batch,), generator, device=device) * p_std + p_mean).exp()
 
 
 def pseudo_huber(x: Tensor, y: Tensor, c: float, mask: Tensor | None = None, scale: Tensor | None = None) -> Tensor:
@@ -136,7 +137,7 @@ def weighted_l2(pred: Tensor, target: Tensor, mask: Tensor | None = None, scale:
 
 def edm_training_loss(denoiser: DenoiserFn, x0: Tensor, cond: object, head_slices: Mapping[str, slice],
                       sigma_data: float, p_mean: float, p_std: float, huber_c: float, weighting: str = "edm",
-                      mask: Tensor | None = None, generator: torch.Generator | None = None, *,
+                      mask: Tensor | None = None, generator: rng.Generator = None, *,
                       metric: str = "l2") -> dict[str, Tensor]:
     """Score-matching loss E[lambda(sigma) ||D(A_0 + sigma n; sigma) - A_0||^2], sigma log-normal (EDM Eq. 2).
     Returns per-head (B,) losses (normalized action units squared).
@@ -150,7 +151,7 @@ def edm_training_loss(denoiser: DenoiserFn, x0: Tensor, cond: object, head_slice
     if metric not in ("l2", "pseudo_huber"):
         raise ValueError(f"metric must be 'l2' or 'pseudo_huber', got {metric!r}")
     sigma = sample_training_sigmas(x0.shape[0], p_mean, p_std, generator, x0.device).to(x0.dtype)
-    noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+    noise = rng.randn(x0.shape, generator, device=x0.device, dtype=x0.dtype)
     x = x0 + append_dims(sigma, x0.dim()) * noise
     denoised = denoiser(x, sigma, cond)
     scale = edm_loss_weight(sigma, sigma_data).sqrt() if weighting == "edm" else None

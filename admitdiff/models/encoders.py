@@ -16,6 +16,7 @@ import torch
 import torchvision
 from torch import Tensor, nn
 
+from admitdiff.models import rng
 from admitdiff.models.config import PolicyConfig
 
 
@@ -47,12 +48,13 @@ class ImageEncoder(nn.Module):
         return self.net(image)  # (N, 512)
 
 
-def random_crop(images: Tensor, size: tuple[int, int], generator: torch.Generator | None = None) -> Tensor:
-    """One independent random crop per image: (N, C, H, W) -> (N, C, h, w), gathered without a Python loop."""
+def random_crop(images: Tensor, size: tuple[int, int], generator: rng.Generator = None) -> Tensor:
+    """One independent random crop per image: (N, C, H, W) -> (N, C, h, w), gathered without a Python loop.
+    N is sample-major (B x To flattened from (B, To)), so a ``GlobalBatchRNG`` slices whole samples."""
     n, _, height, width = images.shape
     h, w = size
-    top = torch.randint(0, height - h + 1, (n,), generator=generator, device=images.device)
-    left = torch.randint(0, width - w + 1, (n,), generator=generator, device=images.device)
+    top = rng.randint(0, height - h + 1, (n,), generator, device=images.device)
+    left = rng.randint(0, width - w + 1, (n,), generator, device=images.device)
     rows = (top[:, None] + torch.arange(h, device=images.device))[:, :, None]      # (N, h, 1)
     cols = (left[:, None] + torch.arange(w, device=images.device))[:, None, :]     # (N, 1, w)
     idx = torch.arange(n, device=images.device)[:, None, None]
@@ -115,7 +117,7 @@ class ObservationEncoder(nn.Module):
             raise ValueError(f"observation {key!r}: expected shape (B, To={to}, {', '.join(map(str, trailing))}), "
                              f"got {tuple(x.shape)}")
 
-    def crop(self, obs: Mapping[str, Tensor], generator: torch.Generator | None = None) -> dict[str, Tensor]:
+    def crop(self, obs: Mapping[str, Tensor], generator: rng.Generator = None) -> dict[str, Tensor]:
         """Crop every camera of ``obs`` (uint8 (B, To, C, H, W)): random in train mode, center in eval.
         Returns a new dict with the cropped images (other keys passed through by reference)."""
         out = {k: obs[k] for k in obs.keys()}

@@ -31,6 +31,7 @@ from admitdiff import keys
 from admitdiff.models import ctm as ctm_lib
 from admitdiff.models import ddpm as ddpm_lib
 from admitdiff.models import edm as edm_lib
+from admitdiff.models import rng
 from admitdiff.models.config import CTMConfig, PolicyConfig
 from admitdiff.models.encoders import ObservationEncoder
 from admitdiff.models.normalizer import MinMaxNormalizer
@@ -112,7 +113,7 @@ class AdmitDiffPolicy(nn.Module):
         return num_steps or c.ddpm.num_inference_steps
 
     # ---- input preparation -------------------------------------------------------------------------
-    def prepare_obs(self, obs: Mapping[str, Tensor], generator: torch.Generator | None = None) -> dict[str, Tensor]:
+    def prepare_obs(self, obs: Mapping[str, Tensor], generator: rng.Generator = None) -> dict[str, Tensor]:
         """Observation window (keys (B, To, ...)) -> cropped images (uint8) + normalized low-dim obs."""
         out: dict[str, Tensor] = {}
         for key, d in self.config.lowdim_dims.items():
@@ -173,10 +174,10 @@ class AdmitDiffPolicy(nn.Module):
         return self.net.unet(x, k.to(x.dtype), cond)
 
     # ---- losses --------------------------------------------------------------------------------------
-    def compute_loss(self, batch: Mapping[str, Tensor], generator: torch.Generator | None = None
-                     ) -> dict[str, Tensor]:
+    def compute_loss(self, batch: Mapping[str, Tensor], generator: rng.Generator = None) -> dict[str, Tensor]:
         """Teacher (EDM, paper Eq. L_DSM) or DDPM loss on a batch of windows.
-        Returns {"loss": weighted total, "<head>": per-head batch mean}."""
+        Returns {"loss": weighted total, "<head>": per-head batch mean}. ``generator`` (``models.rng``): the crops',
+        noise levels' and noise's draws; a ``GlobalBatchRNG`` draws them for the global batch (DDP)."""
         c = self.config
         if c.sampler == "student":
             raise RuntimeError("a CTM student trains with distillation_loss(batch, teacher, target)")
@@ -192,7 +193,7 @@ class AdmitDiffPolicy(nn.Module):
         return _summarize(per, c.head_loss_weights)
 
     def distillation_loss(self, batch: Mapping[str, Tensor], teacher: "AdmitDiffPolicy", target: "AdmitDiffPolicy",
-                          generator: torch.Generator | None = None) -> dict[str, Tensor]:
+                          generator: rng.Generator = None) -> dict[str, Tensor]:
         """Student loss L_cons = k0 L_CTM + k1 L_DSM (see ``models.ctm``). ``teacher`` is frozen; ``target``
         is the EMA target network (frozen parameters). The images are cropped once, by the student, and the
         same pixels condition all three networks (each through its own encoder)."""
@@ -230,12 +231,13 @@ class AdmitDiffPolicy(nn.Module):
 
     # ---- inference -----------------------------------------------------------------------------------
     @torch.no_grad()
-    def sample(self, cond: Tensor, generator: torch.Generator | None = None, num_steps: int | None = None) -> Tensor:
-        """Draw normalized chunks (B, Tp, D) given the global conditioning (B, G)."""
+    def sample(self, cond: Tensor, generator: rng.Generator = None, num_steps: int | None = None) -> Tensor:
+        """Draw normalized chunks (B, Tp, D) given the global conditioning (B, G). ``generator``: one for the
+        batch, or one per row (``models.rng``: each row's chunk then independent of the batch it is in)."""
         c = self.config
         b = cond.shape[0]
         shape = (b, c.pred_horizon, c.action_dim)
-        noise = torch.randn(shape, generator=generator, device=cond.device, dtype=cond.dtype)
+        noise = rng.randn(shape, generator, device=cond.device, dtype=cond.dtype)
         e = c.edm
         if c.sampler == "teacher":
             sigmas = edm_lib.karras_sigmas(num_steps or e.num_steps, e.sigma_min, e.sigma_max, e.rho,
@@ -253,7 +255,7 @@ class AdmitDiffPolicy(nn.Module):
         return x.clamp(-1.0, 1.0) if c.clip_sample else x
 
     @torch.no_grad()
-    def predict_chunk(self, obs_window: Mapping[str, Tensor], generator: torch.Generator | None = None,
+    def predict_chunk(self, obs_window: Mapping[str, Tensor], generator: rng.Generator = None,
                       num_steps: int | None = None) -> Tensor:
         """Observation window (keys (B, To, ...)) -> action chunk (B, Tp, 28), SI units, keys.py layout."""
         nobs = self.prepare_obs(obs_window, generator)

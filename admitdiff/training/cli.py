@@ -10,7 +10,12 @@ YAML names them once, in the model). Tracking defaults to wandb OFFLINE: ``WANDB
 
 A killed fit resumes with the same command plus ``--ckpt_path last``: it loads ``<run_dir>/checkpoints/last.ckpt``
 (written every ``every_n_train_steps`` by conf/trainer/default.yaml), continues at that step and logs into the
-same tracking run (``training.resume``).
+same tracking run (``training.resume``), with the world size it was started with (else a one-line error).
+
+Several devices: ``admitdiff fit -c ... --trainer.strategy ddp --trainer.devices N`` (docs/distributed.md). Lightning's
+launcher starts ranks 1..N-1 by re-running this process's command line (``sys.argv``), so while the subcommand runs
+``sys.argv`` is the program plus the arguments this CLI parsed: every rank parses the same fit. Files of the run
+(config.yaml, tracking.json, checkpoints, logs, the export) are written by global rank 0 only.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from argparse import ArgumentError
 from pathlib import Path
 from typing import Any, Optional
 
+import lightning as L
 from jsonargparse import Namespace
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
@@ -29,7 +35,7 @@ from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info
 
 from admitdiff.errors import UserError, one_line
-from admitdiff.training import resume
+from admitdiff.training import distributed, resume
 from admitdiff.training.datamodule import WindowDataModule, check_data
 from admitdiff.training.modules import PolicyModule
 
@@ -52,6 +58,8 @@ class AdmitDiffCLI(LightningCLI):
         demonstration store (or a force-blind one for explicit ``data.obs_keys``) is refused here, before the seed,
         the trainer or a tracking run start."""
         super().parse_arguments(parser, args)
+        if isinstance(args, (list, tuple)):
+            sys.argv = [*sys.argv[:1], *map(str, args)]   # what Lightning's DDP launcher re-runs for ranks 1..N-1
         sub = self.config.get("subcommand")
         cfg = self.config.get(sub) if sub else self.config
         data = cfg.get("data") if cfg is not None else None
@@ -88,15 +96,33 @@ class AdmitDiffCLI(LightningCLI):
         if isinstance(self.datamodule, WindowDataModule) and isinstance(self.model, PolicyModule):
             self.datamodule.use_policy(self.model.policy_config)
             check_data(self.datamodule.data_root, self.datamodule.obs_keys)
-        return super().instantiate_trainer(**kwargs)
+        trainer = super().instantiate_trainer(**kwargs)
+        if self.subcommand == "fit":
+            trainer.callbacks.append(_RecordTracking(self.run_root))
+        return trainer
 
     def before_fit(self) -> None:
-        """Record the tracking run's identity for the next resume; say where this fit starts."""
-        if self.trainer.is_global_zero and self.trainer.loggers:
-            resume.write_tracking(self.run_root, {_qualified(type(lg)): lg.version for lg in self.trainer.loggers})
+        """Refuse a resume with another world size than the checkpoint's, before any rank is launched (the module
+        checks again on load); say where this fit starts."""
         if self.resume_from is not None:
+            world = int(self.trainer.num_nodes) * int(self.trainer.num_devices)   # known before the DDP launch
+            distributed.check_world_size(resume.checkpoint_world_size(self.resume_from), world,
+                                         f"the checkpoint {self.resume_from}")
             rank_zero_info(f"resuming {self.run_root} from {self.resume_from} "
                            f"(step {resume.checkpoint_step(self.resume_from)})")
+
+
+class _RecordTracking(L.Callback):
+    """Record the tracking run's identity (``<run_dir>/tracking.json``) for the next resume, from global rank 0, at
+    ``setup``: after the DDP launch, when the ranks are known (before it, every process started on a node holds a
+    trainer that calls itself rank 0, and rank 1's CSV logger would pick the next free version folder)."""
+
+    def __init__(self, run_root: Path) -> None:
+        self.run_root = run_root
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        if stage == "fit" and trainer.is_global_zero and trainer.loggers:
+            resume.write_tracking(self.run_root, {_qualified(type(lg)): lg.version for lg in trainer.loggers})
 
 
 def _as_list(value: Any) -> list:

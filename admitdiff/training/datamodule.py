@@ -6,9 +6,18 @@ The windows come from the policy config (LeRobot's way: the data follows the pol
 LightningModule the trainer runs (``setup``; the CLI calls :meth:`WindowDataModule.use_policy` before the trainer
 starts). Batches are TensorDicts of batch size [B] (``admitdiff.data.sampler``): the obs keys (B, To, ...),
 ``keys.ACTION`` (B, Tp, 28), ``keys.PAD_MASK`` (B, Tp), ``keys.EPISODE`` (B,), ``keys.STEP`` (B, Tp). A training
-epoch is ceil(windows / B) batches (split between DDP ranks) drawn uniformly with replacement from the training buffer
-(``torchrl.data.ReplayBufferDataset``: in the training process, or split between DataLoader workers, each reseeded
-from its worker seed); the draws follow ``torch.initial_seed()`` (``seed_everything``): same seed, same batches.
+epoch is ceil(windows / (B x ranks)) batches per rank, each drawn uniformly from the training buffer, distinct windows
+within a step (``torchrl.data.ReplayBufferDataset``: in the training process, or split between DataLoader workers,
+each reseeded from its worker seed); the draws follow ``torch.initial_seed()`` (``seed_everything``) of rank 0: same
+seed, same batches.
+
+DDP (``training.distributed``, docs/distributed.md): every rank holds the same sampler seed, draws the step's global
+batch of ranks x B windows and takes its own B (``WindowSampler.set_rank``), so the ranks' windows are disjoint in
+every step and one process with batch ranks x B sees the same windows in the same order. With DataLoader workers the
+same holds worker by worker: the loader's generator (the same seed on every rank) gives worker w the same worker
+seed on every rank, and batch i comes from worker i mod W everywhere. Lightning adds no ``DistributedSampler`` to
+the training loader (an ``IterableDataset``: ``use_distributed_sampler`` leaves it alone); the validation loader
+(map-style, one item = one batch) gets Lightning's, each rank validating its share of the batches.
 Validation reads every held-out window once, in order.
 """
 
@@ -32,6 +41,7 @@ from admitdiff.data.sampler import WindowReplayBuffer, check_horizons, window_bu
 from admitdiff.data.stats import stats_problem
 from admitdiff.errors import UserError
 from admitdiff.models.config import PolicyConfig
+from admitdiff.training import distributed
 
 HORIZONS = ("obs_horizon", "pred_horizon", "action_horizon")
 _FORK = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
@@ -229,14 +239,19 @@ class WindowDataModule(L.LightningDataModule):
         return DataLoader(dataset, batch_size=None, collate_fn=tensordict_collate, **workers, **kw)
 
     def train_dataloader(self) -> DataLoader:
-        """An epoch of ceil(windows / (B x ranks)) batches per rank (as a DistributedSampler splits one); the draws
-        follow ``torch.initial_seed()`` and the rank, so DDP ranks draw different windows."""
-        rank, ranks = (self.trainer.global_rank, self.trainer.world_size) if self.trainer is not None else (0, 1)
-        seed = (torch.initial_seed() + rank) % 2 ** 63
-        self.train_buffer.set_rng(torch.Generator().manual_seed(seed))
-        n_batches = math.ceil(self.train_buffer.num_windows / (self.batch_size * ranks))
-        return self._loader(_Epoch(self.train_buffer, num_batches=n_batches),
-                            generator=torch.Generator().manual_seed(seed))
+        """An epoch of ceil(windows / (B x ranks)) batches per rank (as a DistributedSampler splits one). Every
+        rank seeds its sampler and loader with rank 0's ``torch.initial_seed()`` and takes its slice of each global
+        batch (module docstring), so DDP ranks draw disjoint windows of one global stream."""
+        rank, ranks = distributed.rank_and_world(self.trainer)
+        seed = distributed.shared_seed(self.trainer)
+        buffer = self.train_buffer
+        buffer.sampler.set_rank(rank, ranks)
+        buffer.set_rng(torch.Generator().manual_seed(seed))
+        if self.batch_size * ranks > buffer.num_windows:
+            rank_zero_warn(f"the global batch ({ranks} x {self.batch_size} windows) exceeds the {buffer.num_windows} "
+                           "training windows: a step repeats windows (and ranks share them); lower data.batch_size")
+        n_batches = math.ceil(buffer.num_windows / (self.batch_size * ranks))
+        return self._loader(_Epoch(buffer, num_batches=n_batches), generator=torch.Generator().manual_seed(seed))
 
     def val_dataloader(self) -> DataLoader | list:
         return self._loader(_InOrder(self.val_buffer, self.batch_size)) if self.val_buffer is not None else []

@@ -14,7 +14,15 @@ padded steps excluded).
 
 Checkpoints hold only plain types (hyper-parameters as dicts, tensors), so ``torch.load(weights_only=True)``
 reads them; the normalizer ranges are buffers in the state_dict and the store's stats are saved under
-``checkpoint["admitdiff_stats"]``.
+``checkpoint["admitdiff_stats"]``, the fit's world size under ``checkpoint["admitdiff_world_size"]`` (a fit resumes
+only with the same, ``training.distributed``).
+
+Training randomness (crops, noise levels, noise, CTM times) comes from a generator seeded per optimizer step from the
+run's seed (:meth:`PolicyModule.step_generator`), drawn for the global batch of all DDP ranks and sliced
+(``models.rng.GlobalBatchRNG``): a fit on N ranks of batch B equals one process of batch N x B up to float reduction
+order, and a resumed fit draws the noise the uninterrupted one would have. The loss is a mean over the rank's batch,
+so DDP's gradient average is the global batch mean; the EMA and the student's target network are updated after
+each optimizer step from the (identical) online weights on every rank, so they stay identical without communication.
 """
 
 from __future__ import annotations
@@ -33,6 +41,9 @@ from admitdiff import keys
 from admitdiff.models.config import CTMConfig, PolicyConfig, from_dict, to_dict
 from admitdiff.models.normalizer import MinMaxNormalizer
 from admitdiff.models.policy import AdmitDiffPolicy
+from admitdiff.models import rng
+from admitdiff.models.rng import GlobalBatchRNG
+from admitdiff.training import distributed
 from admitdiff.training.ema import EMA, frozen_copy
 from admitdiff.training.export import export_policy, load_export_stats, load_policy
 from admitdiff.models.ctm import ema_update_
@@ -104,6 +115,7 @@ class PolicyModule(L.LightningModule):
         self._stats: dict[str, Tensor] | None = None
         self._t_batch: float | None = None
         self.start_step: int | None = None   # the optimizer step the last fit started at (see on_train_start)
+        self._seed: int | None = None        # the run's seed, the same on every rank (on_fit_start)
 
     def _save_plain_hparams(self, **init_args: Any) -> None:
         """Hyper-parameters = the init args as plain data (no dataclass instances: checkpoints must load with
@@ -145,10 +157,16 @@ class PolicyModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         if self._stats is not None:
             checkpoint[STATS_CKPT_KEY] = self._stats
+        if self._trainer is not None:
+            checkpoint[distributed.WORLD_SIZE_CKPT_KEY] = int(self.trainer.world_size)
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         if STATS_CKPT_KEY in checkpoint:
             self._stats = dict(checkpoint[STATS_CKPT_KEY])
+        trainer = self._trainer
+        if trainer is not None and trainer.state.fn == "fit":   # a resumed fit (the CLI checks before launching)
+            distributed.check_world_size(checkpoint.get(distributed.WORLD_SIZE_CKPT_KEY), trainer.world_size,
+                                         f"the checkpoint {trainer.ckpt_path}")
 
     def export(self, out_dir: str | Path) -> Path:
         """Export the EMA policy (safetensors + JSON, see ``training.export``)."""
@@ -168,11 +186,26 @@ class PolicyModule(L.LightningModule):
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
     def compute_losses(self, policy: AdmitDiffPolicy, batch: Mapping[str, Tensor],
-                       generator: torch.Generator | None = None) -> dict[str, Tensor]:
+                       generator: rng.Generator = None) -> dict[str, Tensor]:
         return policy.compute_loss(batch, generator)
 
+    def on_fit_start(self) -> None:
+        self._seed = distributed.shared_seed(self.trainer)
+
+    def step_generator(self, batch_idx: int) -> GlobalBatchRNG:
+        """Batch ``batch_idx``'s training randomness: a generator seeded from the run's seed, the optimizer step and
+        the micro-batch within a gradient accumulation (the same on every rank, and after a resume), drawing for
+        the global batch, this rank's slice (``models.rng``; module docstring)."""
+        trainer = self.trainer
+        if self._seed is None:
+            self._seed = distributed.shared_seed(trainer)
+        rank, world = distributed.rank_and_world(trainer)
+        micro = batch_idx % max(1, int(trainer.accumulate_grad_batches))
+        seed = distributed.step_seed(self._seed, self.global_step, micro)
+        return GlobalBatchRNG(torch.Generator(device=self.device).manual_seed(seed), rank, world)
+
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
-        out = self.compute_losses(self.online, batch)
+        out = self.compute_losses(self.online, batch, self.step_generator(batch_idx))
         bs = batch[keys.ACTION].shape[0]
         self.log("train/loss", out["loss"], prog_bar=True, batch_size=bs)
         self.log_dict({f"train/{k}": v.detach() for k, v in out.items() if k != "loss"}, batch_size=bs)
@@ -187,6 +220,7 @@ class PolicyModule(L.LightningModule):
         self._t_batch = time.perf_counter()
 
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
+        # after the optimizer step, from the all-reduced online weights: the EMA is the same on every DDP rank
         self.ema.update(self.ema_policy, self.online, self.global_step)
         if self._t_batch is not None:
             dt = time.perf_counter() - self._t_batch
@@ -333,10 +367,11 @@ class StudentModule(PolicyModule):
         self._stats = {k: torch.as_tensor(v).detach().cpu().clone() for k, v in stats.items()}
 
     def compute_losses(self, policy: AdmitDiffPolicy, batch: Mapping[str, Tensor],
-                       generator: torch.Generator | None = None) -> dict[str, Tensor]:
+                       generator: rng.Generator = None) -> dict[str, Tensor]:
         return policy.distillation_loss(batch, self.teacher, self.student_target, generator)
 
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
+        # the CTM target network, like the EMA, follows the all-reduced student: identical on every DDP rank
         ema_update_(self.student_target, self.student, self.policy_config.ctm.target_decay)
         super().on_train_batch_end(outputs, batch, batch_idx)
 

@@ -4,7 +4,10 @@
                                       (``every_n_train_steps``, ``save_last``); ``--ckpt_path last`` finds it
     <run_dir>/checkpoints/epoch=*     the history (``every_n_epochs``), same folder
     <run_dir>/tracking.json           {"loggers": {logger class path: version}}: the tracking run (wandb id,
-                                      TensorBoard/CSV version folder) a resume continues
+                                      TensorBoard/CSV version folder) a resume continues (written by global
+                                      rank 0 only)
+
+A checkpoint also records the fit's world size: a resume with another one is refused (``training.distributed``).
 
 Before this, Lightning put checkpoints under ``<save_dir>/<project>/<tracking run id>/checkpoints``, and every
 run got a new id, so ``--ckpt_path last`` never found the killed run's file and silently restarted at step 0.
@@ -82,3 +85,14 @@ def checkpoint_step(path: str | os.PathLike) -> int:
     import torch
 
     return int(torch.load(path, map_location="cpu", weights_only=True, mmap=True)["global_step"])
+
+
+def checkpoint_world_size(path: str | os.PathLike) -> int | None:
+    """The world size (processes) of the fit that wrote a checkpoint (``training.distributed``); None for a
+    checkpoint written before it was recorded."""
+    import torch
+
+    from admitdiff.training.distributed import WORLD_SIZE_CKPT_KEY
+
+    value = torch.load(path, map_location="cpu", weights_only=True, mmap=True).get(WORLD_SIZE_CKPT_KEY)
+    return None if value is None else int(value)

@@ -1,5 +1,5 @@
 # Lightning Trainer for every experiment. accelerator/devices auto: CPU here, GPU when present; multi-GPU
-# with `--trainer.strategy ddp --trainer.devices N`.
+# with `--trainer.strategy ddp --trainer.devices N` (data.batch_size is per device; docs/distributed.md).
 accelerator: auto
 devices: auto
 strategy: auto
