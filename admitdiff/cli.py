@@ -46,6 +46,18 @@ class _Help(argparse.RawDescriptionHelpFormatter):
         return text + " (default: %(default)s)"
 
 
+def _names(choices: tuple[str, ...] | None = None):
+    """argparse type: a comma-separated list of names (each one of ``choices`` when given)."""
+    def parse(value: str) -> list[str]:
+        names = [v.strip() for v in value.split(",") if v.strip()]
+        bad = [n for n in names if choices is not None and n not in choices]
+        if not names or bad:
+            raise argparse.ArgumentTypeError(f"{value!r}: expected a comma-separated list"
+                                             + (f" of {', '.join(choices)}" if choices else ""))
+        return list(dict.fromkeys(names))
+    return parse
+
+
 def _count(minimum: int):
     """argparse type: an int >= ``minimum``, with a message that says so."""
 
@@ -119,20 +131,55 @@ def _cmd_tune_gains(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_cells(args: argparse.Namespace) -> list[tuple[str, Path, str, Path | None]]:
+    """The cells one `admitdiff eval` runs: (task, export folder, mode, results folder or None)."""
+    from admitdiff.keys import task_slug
+
+    tasks = args.task
+    if args.method is None:
+        if args.policy is None or len(tasks) > 1:
+            raise UserError("eval: give --policy EXPORT for one --task, or --study ROOT --method M[,M...] for "
+                            "several tasks and methods")
+        return [(tasks[0], Path(args.policy), args.mode, Path(args.out) if args.out else None)]
+    from admitdiff.pipeline import EVALS
+
+    if args.policy is not None or args.study is None:
+        raise UserError("eval: --method takes the exports from a study folder (--study ROOT, as `admitdiff demo` "
+                        "and tools/reproduce.py write it), not --policy")
+    bad = [m for m in args.method if m not in EVALS]
+    if bad:
+        raise UserError(f"eval --method: unknown {bad}; choices are {list(EVALS)}")
+    out = Path(args.out) if args.out else Path("results")
+    return [(t, Path(args.study) / "runs" / task_slug(t) / EVALS[m][0] / "export", EVALS[m][1],
+             out / f"{task_slug(t)}_{m}") for t in tasks for m in args.method]
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
+    import contextlib
     import json
 
     from admitdiff.evaluation.rollout import evaluate
     from admitdiff.evaluation.tracking import log_evaluation
     from admitdiff.keys import task_slug
 
-    summary = evaluate(args.task, args.policy, mode=args.mode, trials=args.trials, workers=args.workers,
-                       video=args.video, out=args.out, seed=args.seed, max_seconds=args.seconds)
-    out = Path(args.out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}")
-    tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
-    print(json.dumps(summary, indent=2))
-    if tracked:
-        print(f"logged to {args.log}: {tracked}")
+    cells = _eval_cells(args)
+    cluster = contextlib.nullcontext()
+    if args.backend == "ray":
+        from admitdiff.evaluation.ray_backend import ray_cluster
+
+        cluster = ray_cluster(args.address, args.workers)   # one cluster for every cell of this call
+    elif args.address is not None:
+        raise UserError("eval: --address is for --backend ray")
+    with cluster:
+        for task, policy, mode, out in cells:
+            summary = evaluate(task, policy, mode=mode, trials=args.trials, workers=args.workers, video=args.video,
+                               out=out, seed=args.seed, max_seconds=args.seconds, backend=args.backend,
+                               address=args.address)
+            out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
+            tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
+            print(json.dumps(summary, indent=2))
+            if tracked:
+                print(f"logged to {args.log}: {tracked}")
     return 0
 
 
@@ -244,18 +291,31 @@ def _add_sim_commands(sub) -> None:
 
 def _add_eval_commands(sub) -> None:
     ev = _sub(sub, "eval", "evaluate an exported policy in sim through a TorchRL collector")
-    ev.add_argument("--task", required=True, choices=ALL_TASK_NAMES,
-                    help="the task (robosuite:door, robosuite:wipe: robosuite's own tasks, low-dimensional policies)")
-    ev.add_argument("--policy", required=True, help="export folder (model.safetensors + config.json)")
+    ev.add_argument("--task", required=True, type=_names(ALL_TASK_NAMES), metavar="TASK[,TASK...]",
+                    help=f"the task, or several with --method (choices: {', '.join(ALL_TASK_NAMES)}; robosuite:door, "
+                         "robosuite:wipe: robosuite's own tasks, low-dimensional policies)")
+    ev.add_argument("--policy", default=None, help="export folder (model.safetensors + config.json)")
+    ev.add_argument("--study", default=None, help="with --method: a study folder (`admitdiff demo --out`, "
+                    "tools/reproduce.py): the exports are <study>/runs/<task>/<run>/export")
+    ev.add_argument("--method", type=_names(), default=None, metavar="M[,M...]",
+                    help="evaluate these methods of --study on every --task (dp, cp, admitdiff_wo_fc, admitdiff), "
+                         "one results folder each: <out>/<task>_<method>")
     ev.add_argument("--mode", choices=["admittance", "position"], default="admittance",
-                    help="position = the paper's 'w/o FC' ablation for an AdmitDiff policy")
-    ev.add_argument("--trials", type=_count(1), default=20, help="evaluation episodes")
-    ev.add_argument("--workers", type=_count(1), default=1, help="parallel envs (ParallelEnv)")
+                    help="with --policy: position = the paper's 'w/o FC' ablation for an AdmitDiff policy")
+    ev.add_argument("--trials", type=_count(1), default=20, help="evaluation episodes (per cell)")
+    ev.add_argument("--workers", type=_count(1), default=1,
+                    help="parallel envs: ParallelEnv processes (local) or Ray workers, one CPU each (ray)")
+    ev.add_argument("--backend", choices=["local", "ray"], default="local",
+                    help="local: a TorchRL collector over a ParallelEnv; ray: TorchRL's RayCollector on a Ray "
+                         "cluster (the same episodes for the same seeds)")
+    ev.add_argument("--address", default=None,
+                    help="with --backend ray: a running cluster ('auto' or HOST:PORT); default: start a local one")
     ev.add_argument("--video", action="store_true", help="write global-camera mp4s of the first episode per env")
     ev.add_argument("--seed", type=_count(0), default=0, help="evaluation seed (world seeds are drawn from it, >= 1e6)")
     ev.add_argument("--seconds", type=_positive_float, default=None,
                     help="episode time limit (s; default: the task's episode_seconds)")
-    ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>, ':' as '_')")
+    ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>, ':' as '_'); "
+                    "with --method the folder of the cells' folders (default: results)")
     ev.add_argument("--log", choices=["wandb", "tensorboard", "csv", "none"], default="wandb",
                     help="tracking backend for the cell's success, forces, plots and a video, in <out>/tracking "
                          "(wandb offline unless WANDB_MODE=online)")

@@ -17,6 +17,7 @@ Methods (the paper's Table II rows):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import time
@@ -221,7 +222,8 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
     return todo
 
 
-def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, log, quiet: bool) -> bool:
+def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, log, quiet: bool,
+               backend: str = "local", address: str | None = None) -> bool:
     """Run one pending stage; False if it could not run (an evaluation whose training has no export)."""
     store, runs_root = root / "data" / keys.task_slug(task), root / "runs" / keys.task_slug(task)
     if kind == "collect":
@@ -249,20 +251,21 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
             return False
         evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
                  out=results / f"{keys.task_slug(task)}_{name}", video=not keys.is_robosuite(task),
-                 progress=not quiet)
+                 progress=not quiet, backend=backend, address=address)
     return True
 
 
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
               log=print, stages: tuple[str, ...] = STAGES, quiet: bool = False,
-              methods: tuple[str, ...] = tuple(EVALS)) -> dict:
+              methods: tuple[str, ...] = tuple(EVALS), backend: str = "local", address: str | None = None) -> dict:
     """Run (or resume) the study; returns {"report": path, "results": folder of the cells, "timings": this
     run's stage seconds, "all_timings": every run's (also in ``<root>/timings.json``), "summaries": {...}}.
 
     ``stages`` (a subset of :data:`STAGES`) runs only those stages, e.g. ("collect", "train") to train now and
     evaluate later (a later stage needs the earlier ones' outputs on disk). The report covers whatever
     results exist. ``methods`` (a subset of :data:`EVALS`) evaluates only those and trains only the runs they
-    need (:func:`runs_for`). One overall progress line (``admitdiff.progress``) shows the stages done, the elapsed time
+    need (:func:`runs_for`). ``backend`` / ``address``: where the evaluation cells run (``"ray"``: every cell
+    through TorchRL's RayCollector on one Ray cluster connection, ``evaluation.ray_backend``). One overall progress line (``admitdiff.progress``) shows the stages done, the elapsed time
     and the time left; ``quiet`` also turns off each stage's own bars and the third-party messages a user can
     do nothing about (``admitdiff demo``)."""
     bad = sorted(set(stages) - set(STAGES))
@@ -286,12 +289,18 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
 
     plan = _pending(tasks, preset, root, results, tuple(stages), tuple(methods))
     progress = StudyProgress([p[0] for p in plan], desc=f"study {preset.name}", log=log)
+    cluster = contextlib.nullcontext()
+    if backend == "ray" and any(p[1] == "eval" for p in plan):
+        from admitdiff.evaluation.ray_backend import ray_cluster
+
+        cluster = ray_cluster(address, preset.workers)
     try:
-        for stage, kind, task, name in plan:
-            with progress.stage(stage):
-                t0 = time.perf_counter()
-                if _run_stage(kind, task, name, preset, root, results, progress.log, quiet):
-                    record(f"{task}/{kind}" + (f"/{name}" if name else ""), time.perf_counter() - t0)
+        with cluster:
+            for stage, kind, task, name in plan:
+                with progress.stage(stage):
+                    t0 = time.perf_counter()
+                    if _run_stage(kind, task, name, preset, root, results, progress.log, quiet, backend, address):
+                        record(f"{task}/{kind}" + (f"/{name}" if name else ""), time.perf_counter() - t0)
     finally:
         progress.close()
     cell = lambda t, m: results / f"{keys.task_slug(t)}_{m}" / "summary.json"  # noqa: E731

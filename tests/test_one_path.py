@@ -15,9 +15,9 @@ from admitdiff.demos.base import DEMO_POINT, make_sim
 from admitdiff.envs.transforms import CHUNK_VALID, TRACE_VALID
 from admitdiff.evaluation.policy_module import ChunkPolicy
 from admitdiff.evaluation.rollout import _make_env as evaluation_env
-from admitdiff.models.config import EDMConfig, EncoderConfig, PolicyConfig, UNetConfig
-from admitdiff.models.policy import AdmitDiffPolicy
 from admitdiff.sim.executor import Executor
+
+from policy_helpers import tiny_drawer_policy
 
 pytestmark = pytest.mark.mujoco
 SEED, SECONDS = 21, 2.0   # a demonstration world (seed < EPISODE_SEED_MIN), 20 policy steps
@@ -75,27 +75,9 @@ def test_same_world_same_points_same_traces_on_every_path(demo):
     np.testing.assert_array_equal(direct[keys.TRACE_POS_DESIRED][:, -1], points[:, keys.ACTION_POS])
 
 
-def _tiny_policy(ta: int) -> AdmitDiffPolicy:
-    cfg = PolicyConfig(method="admitdiff", sampler="teacher", task="drawer", cameras=(), object_state_dim=3,
-                       action_horizon=ta, unet=UNetConfig(down_dims=(16, 32), time_embed_dim=16),
-                       encoder=EncoderConfig(lowdim_hidden_dim=16, lowdim_feature_dim=8), edm=EDMConfig(num_steps=2))
-    pol = AdmitDiffPolicy(cfg)
-    # a normalizer that maps the network's [-1, 1] output onto a small box around the home pose
-    stats = {}
-    for key, dim in cfg.normalized_dims().items():
-        lo, hi = -torch.ones(dim, dtype=torch.float64), torch.ones(dim, dtype=torch.float64)
-        if key == keys.ACTION:
-            lo[keys.ACTION_POS], hi[keys.ACTION_POS] = torch.tensor([0.40, -0.05, 0.25]), torch.tensor([0.50, 0.05, 0.35])
-            lo[keys.ACTION_FINGERS], hi[keys.ACTION_FINGERS] = 0.0, 0.3
-            lo[keys.ACTION_FORCE], hi[keys.ACTION_FORCE] = -1.0, 1.0
-        stats[f"{key}.min"], stats[f"{key}.max"] = lo, hi
-    pol.set_stats(stats)
-    return pol
-
-
 def test_collector_over_parallel_workers_runs_chunks_batched():
     ta = 4
-    pol = _tiny_policy(ta)
+    pol = tiny_drawer_policy(ta)
     calls = []
     predict = pol.predict_chunk
     pol.predict_chunk = lambda obs, *a, **k: calls.append(obs[keys.EE_POS].shape) or predict(obs, *a, **k)

@@ -1,7 +1,13 @@
 """Benchmark the paper's evaluation cell: 20 trials of one task and one method with the one-step student,
 low-dimensional observations, 2 workers. Prints JSON (wall time, episodes/min, policy latency).
 
-    python tools/bench_eval.py [--policy EXPORT] [--task drawer] [--trials 20] [--workers 2]
+    python tools/bench_eval.py [--policy EXPORT] [--task drawer] [--trials 20] [--workers 2] [--backend ray]
+
+``--backend ray`` measures, in the same run and on the same episodes (the same seeds), the local path
+(a ``ParallelEnv`` of ``--workers`` envs) and Ray's (TorchRL's ``RayCollector`` on a local Ray cluster) with 1
+and ``--workers`` workers, and reports each one's episodes per minute and Ray's ratio to the local path at the
+same worker count. The Ray cluster is started once before the cells (as a lab's cluster is already up); its
+start-up time is reported apart (``ray_start_s``).
 
 Without ``--policy`` it exports a demo-preset-sized AdmitDiff student with untrained weights (normalizer
 stats from a freshly collected 2-episode store), so the figure measures the machinery (env, execution,
@@ -39,25 +45,49 @@ def _untrained_student(task: str, root: Path) -> Path:
     return export_policy(pol, stats, root / "export")
 
 
+def _cell(task: str, policy: Path, trials: int, workers: int, out: Path, backend: str = "local") -> dict:
+    from admitdiff.evaluation.rollout import evaluate
+
+    t0 = time.perf_counter()
+    s = evaluate(task, policy, mode="admittance", trials=trials, workers=workers, out=out, progress=False,
+                 backend=backend)
+    wall = time.perf_counter() - t0
+    return {"backend": backend, "workers": workers, "wall_s": round(wall, 1),
+            "episodes_per_min": round(60 * trials / wall, 2), "mean_episode_s_sim": round(s["duration_s"], 2),
+            "latency_ms_p50": round(s["latency_ms_p50"], 2), "success_rate": s["success_rate"]}
+
+
+def _ray_comparison(task: str, policy: Path, trials: int, workers: int, root: Path) -> dict:
+    from admitdiff.evaluation.ray_backend import ray_cluster
+
+    local = _cell(task, policy, trials, workers, root / "local")
+    t0 = time.perf_counter()
+    with ray_cluster(None, workers):
+        start = time.perf_counter() - t0
+        cells = [_cell(task, policy, trials, w, root / f"ray{w}", "ray") for w in sorted({1, workers})]
+    same = cells[-1]["workers"] == workers
+    return {"task": task, "trials": trials, "ray_start_s": round(start, 1), "cells": [local, *cells],
+            "ray_vs_local_episodes_per_min": round(cells[-1]["episodes_per_min"] / local["episodes_per_min"], 3)
+            if same else None, "target_ratio": 0.8}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default=None)
     ap.add_argument("--task", default="drawer")
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--backend", choices=["local", "ray"], default="local",
+                    help="ray: compare Ray's workers with the local path in one run")
     args = ap.parse_args()
-    from admitdiff.evaluation.rollout import evaluate
-
     with tempfile.TemporaryDirectory() as d:
         policy = Path(args.policy) if args.policy else _untrained_student(args.task, Path(d))
-        t0 = time.perf_counter()
-        s = evaluate(args.task, policy, mode="admittance", trials=args.trials, workers=args.workers,
-                     out=Path(d) / "results", progress=False)
-        wall = time.perf_counter() - t0
-    print(json.dumps({"task": args.task, "trials": args.trials, "workers": args.workers,
-                      "trained_policy": bool(args.policy), "wall_s": round(wall, 1),
-                      "episodes_per_min": round(60 * args.trials / wall, 2),
-                      "mean_episode_s_sim": round(s["duration_s"], 2), "latency_ms_p50": round(s["latency_ms_p50"], 2),
+        if args.backend == "ray":
+            out = _ray_comparison(args.task, policy, args.trials, args.workers, Path(d))
+            print(json.dumps({**out, "trained_policy": bool(args.policy)}, indent=2))
+            return
+        cell = _cell(args.task, policy, args.trials, args.workers, Path(d) / "results")
+    print(json.dumps({"task": args.task, "trials": args.trials, "trained_policy": bool(args.policy), **cell,
                       "target_wall_s": 180}, indent=2))
 
 

@@ -41,12 +41,18 @@ def main() -> None:
                     help="run only these stages (e.g. collect train now, eval later); finished cells are skipped")
     ap.add_argument("--methods", nargs="+", default=list(EVALS), choices=list(EVALS),
                     help="evaluate only these methods (and train only the runs they need)")
+    ap.add_argument("--backend", choices=["local", "ray"], default="local",
+                    help="where the evaluation cells run: local ParallelEnv workers or a Ray cluster (docs/distributed.md)")
+    ap.add_argument("--address", default=None, help="with --backend ray: a running cluster (auto, HOST:PORT)")
+    ap.add_argument("--workers", type=int, default=None, help="collection and evaluation workers (default: the preset's)")
     args = ap.parse_args()
     args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
-    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision)
+    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision,
+                                 workers=args.workers or PRESETS[args.preset].workers)
     t0 = time.perf_counter()
-    res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods))
+    res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods),
+                    backend=args.backend, address=args.address)
     wall = time.perf_counter() - t0
     total = sum(res["all_timings"].values())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()

@@ -37,6 +37,12 @@ TRACE_FIELDS = {keys.TRACE_FORCE: "force", keys.TRACE_FORCE_DESIRED: "force_desi
 TRACE_KEYS = tuple(TRACE_FIELDS)
 
 
+def _world_seed(seed) -> int:
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f"world seed must be an int >= 0, got {seed!r}")
+    return int(seed)
+
+
 class ExecutionEnv(EnvBase):
     """The 10 Hz env around any sim the ``Executor`` drives (our MuJoCo tasks, robosuite's): one action point
     per step, the common observation keys, the 500 Hz traces and limit counts, reward and termination.
@@ -147,15 +153,19 @@ class ExecutionEnv(EnvBase):
     # EnvBase API
     def seed_next_episode(self, seed: int) -> None:
         """The world seed of the next reset only (a demonstration's ``seed + i``); later resets draw again."""
-        if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-            raise ValueError(f"world seed must be an int >= 0, got {seed!r}")
-        self._next_seed = int(seed)
+        self._queued = [_world_seed(seed)] + list(self._queued)
 
-    _next_seed: int | None = None
+    def schedule_episodes(self, seeds) -> None:
+        """The world seeds of the next resets, in order (an evaluation's share of its episode seeds); once they
+        are used up, resets draw from the env's RNG again."""
+        self._queued = list(self._queued) + [_world_seed(s) for s in seeds]
+
+    _queued: list[int] = []
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        seed, self._next_seed = self._next_seed, None
-        if seed is None:
+        if self._queued:
+            seed, self._queued = self._queued[0], self._queued[1:]
+        else:
             seed = int(self._rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
         self.episode_seed = int(seed)
         self._reset_world(self.episode_seed)

@@ -14,11 +14,20 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from admitdiff.envs.base import EPISODE_SEED
+
 LATENCY = "policy_latency_s"   # (1,) s, wall time of the forward pass that predicted this chunk (whole batch)
+
+
+def episode_noise_seed(seed: int, world_seed: int) -> int:
+    """The seed of an episode's sampler noise: a hash of the evaluation seed and the episode's world seed
+    (numpy's SeedSequence), so episodes' streams are independent and do not depend on where they run."""
+    return int(np.random.SeedSequence([int(seed), int(world_seed)]).generate_state(1, np.uint64)[0]) >> 1
 
 
 class ChunkPolicy(TensorDictModuleBase):
@@ -27,7 +36,10 @@ class ChunkPolicy(TensorDictModuleBase):
     Keyword Args:
         policy (AdmitDiffPolicy): the loaded export; its config sets To (``obs_horizon``), Ta
             (``action_horizon``) and the observation keys.
-        seed (int): seeds the sampler's noise (one generator for the whole evaluation).
+        seed (int): seeds the sampler's noise. Every episode draws from its own generator, seeded by
+            ``episode_noise_seed(seed, world seed)`` (the env's ``episode_seed``) when the episode starts, so an
+            episode samples the same chunks whichever worker, batch or backend runs it. Without an
+            ``episode_seed`` in the input, one generator seeded by ``seed`` draws for the whole batch.
         num_steps (int, optional): sampler steps for the teacher / DDPM (default: the config's).
         blend_points (int): n >= 0 points of each new chunk cross-faded from the previous chunk's overlap
             (point k gets weight (k + 1) / (n + 1), the previous prediction the rest; linear in every action
@@ -67,7 +79,9 @@ class ChunkPolicy(TensorDictModuleBase):
         self.in_keys = list(self.obs_keys)
         self.out_keys = ["action", LATENCY]
         self.num_steps = num_steps
+        self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(seed)
+        self._streams: list[tuple[int, torch.Generator] | None] = []   # per batch row: (world seed, generator)
 
     @torch.no_grad()
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -78,7 +92,8 @@ class ChunkPolicy(TensorDictModuleBase):
             x = x if batched else x.unsqueeze(0)
             window[key] = x[:, -self.obs_horizon:].to(self.policy.device)   # (B, To, ...)
         t0 = time.perf_counter()
-        chunk = self.policy.predict_chunk(window, self.generator, self.num_steps)   # (B, Tp, 28)
+        gen = self._episode_generators(td, batched) if td.get(EPISODE_SEED, None) is not None else self.generator
+        chunk = self.policy.predict_chunk(window, gen, self.num_steps)             # (B, Tp, 28)
         latency = time.perf_counter() - t0
         action = self.policy.executed_points(chunk).to(torch.float64).cpu()          # (B, Ta, 28)
         if self.blend_points:
@@ -88,13 +103,26 @@ class ChunkPolicy(TensorDictModuleBase):
         td.set(LATENCY, lat if batched else lat[0])
         return td
 
+    def _episode_generators(self, td: TensorDictBase, batched: bool) -> list[torch.Generator]:
+        """One generator per batch row, (re)seeded from the row's world seed when its episode starts."""
+        seeds = td.get(EPISODE_SEED)                             # (B, Ta, 1) or (Ta, 1): the same in a chunk
+        seeds = seeds.reshape(seeds.shape[0] if batched else 1, -1)[:, -1]                   # (B,)
+        fresh = self._fresh(td, batched).tolist()
+        if len(self._streams) != len(seeds):
+            self._streams = [None] * len(seeds)
+        for b, (s, new) in enumerate(zip(seeds.tolist(), fresh)):
+            row = self._streams[b]
+            if new or row is None or row[0] != s:
+                self._streams[b] = (s, torch.Generator().manual_seed(episode_noise_seed(self.seed, s)))
+        return [g for _, g in self._streams]
+
     def _fresh(self, td: TensorDictBase, batched: bool) -> torch.Tensor:
         """(B,) bool: rows whose env was just reset (its output's chunk_valid all False) or have no history."""
         from admitdiff.envs.transforms import CHUNK_VALID
 
         valid = td.get(CHUNK_VALID, None)
         if valid is None:
-            raise KeyError(f"blend_points needs the env's {CHUNK_VALID!r} to see episode starts")
+            raise KeyError(f"ChunkPolicy needs the env's {CHUNK_VALID!r} to see episode starts")
         valid = valid if batched else valid[None]
         return ~valid.reshape(valid.shape[0], -1).any(dim=1)
 

@@ -7,10 +7,11 @@
   baselines and the "w/o FC" ablation).
 - The policy is ``evaluation.policy_module.ChunkPolicy``: the last To observations of the env's stacked
   output in, a whole chunk out, for every env of the batch in one forward pass.
-- Episodes are counted per env: each env runs ``ceil(trials / workers)`` episodes and the first ones of
-  each are kept, so short episodes (quick successes, early failures) cannot crowd out long ones.
-- World seeds are drawn by each env from ``seed`` (>= ``EPISODE_SEED_MIN``), disjoint from the
-  demonstration seeds, and recorded per episode.
+- The episodes' world seeds are ``evaluation_seeds(seed, trials)`` (>= ``EPISODE_SEED_MIN``, disjoint from the
+  demonstration seeds), dealt round-robin to the envs, which run their share first; every episode also draws
+  its own sampler noise from (seed, world seed). So an episode's result depends on its seed, not on how many
+  workers ran or where (``--backend ray``: ``evaluation.ray_backend``). Short episodes (quick successes, early
+  failures) cannot crowd out long ones: the results are the named seeds' episodes.
 - Per episode: success, duration, contact-force mean/std/peak, force-tracking RMSE (admittance mode),
   jerk, policy latency (``evaluation.metrics``). Written to ``results/<run>/`` (``evaluation.results``).
 """
@@ -52,38 +53,78 @@ def _git_commit() -> str | None:
 
 
 def _make_env(task: str, mode: str, action_horizon: int, cameras: tuple[str, ...], image_size: int,
-              max_seconds: float | None = None):
+              max_seconds: float | None = None, episode_seeds: tuple[int, ...] = ()):
+    """The evaluation's env; its first resets use ``episode_seeds`` (its share of the evaluation's seeds)."""
     from admitdiff.envs import make_env
 
-    return make_env(task, mode=mode, action_horizon=action_horizon, low_dim=not cameras,
-                    cameras=cameras or None, image_size=image_size, max_seconds=max_seconds)
+    env = make_env(task, mode=mode, action_horizon=action_horizon, low_dim=not cameras,
+                   cameras=cameras or None, image_size=image_size, max_seconds=max_seconds)
+    env.base_env.schedule_episodes(episode_seeds)
+    return env
 
 
-def _episodes_from_batches(batches: list[TensorDictBase], n_envs: int, quota: int) -> list[list[dict]]:
-    """Split collected steps into whole episodes per env (in order), up to ``quota`` per env."""
-    per_env: list[list[dict]] = [[] for _ in range(n_envs)]
-    current: list[list[TensorDictBase]] = [[] for _ in range(n_envs)]
-    for batch in batches:  # (n_envs, T) or (T,)
-        b2 = batch if batch.batch_dims == 2 else batch.unsqueeze(0)
-        for e in range(n_envs):
+class EpisodeAssembler:
+    """Whole episodes out of collected batches, keyed by world seed: the steps of the ``wanted`` seeds' episodes,
+    each in order, whatever worker, batch layout or interleaving produced them (a ``ParallelEnv``'s (n_envs, T)
+    batches, a Ray worker's (T,) ones). A step belongs to the episode of its root ``episode_seed`` (the
+    observation it acted on); an episode is complete at its ``("next", "done")``. Episodes of other seeds (an
+    env's extra episodes after its share) and incomplete ones (a lost worker's) are dropped; a seed completed
+    twice keeps its first episode (a rerun of the same seed is the same episode), so merging is idempotent."""
+
+    def __init__(self, wanted: list[int]) -> None:
+        self.wanted = [int(s) for s in wanted]
+        self._wanted = set(self.wanted)
+        self.complete: dict[int, list[TensorDictBase]] = {}
+        self._current: dict[int, list[TensorDictBase]] = {}
+        self.steps = 0
+
+    def add(self, batch: TensorDictBase) -> None:
+        b2 = batch if batch.batch_dims == 2 else batch.unsqueeze(0)        # (n_envs, T)
+        seeds = b2.get(EPISODE_SEED).reshape(*b2.shape, -1)[..., -1]        # (n_envs, T)
+        done = b2.get(("next", "done")).reshape(*b2.shape, -1)[..., 0]
+        for e in range(b2.shape[0]):
             for t in range(b2.shape[1]):
-                step = b2[e, t]
-                current[e].append(step)
-                if bool(step.get(("next", "done")).reshape(-1)[0]):
-                    if len(per_env[e]) < quota:
-                        per_env[e].append(current[e])
-                    current[e] = []
-    return per_env
+                self.steps += 1
+                s = int(seeds[e, t])
+                if s not in self._wanted or s in self.complete:
+                    continue
+                self._current.setdefault(s, []).append(b2[e, t])
+                if bool(done[e, t]):
+                    self.complete[s] = self._current.pop(s)
+
+    def drop_partial(self) -> int:
+        """Forget the incomplete episodes (their worker is gone); how many there were."""
+        n, self._current = len(self._current), {}
+        return n
+
+    @property
+    def missing(self) -> list[int]:
+        return [s for s in self.wanted if s not in self.complete]
+
+    def episodes(self) -> list[list[TensorDictBase]]:
+        """The complete episodes in the order of ``wanted``."""
+        return [self.complete[s] for s in self.wanted if s in self.complete]
 
 
-def _episode_done_counts(batches, n_envs) -> list[int]:
-    counts = [0] * n_envs
-    for batch in batches:
-        d = batch.get(("next", "done"))
-        d = d if batch.batch_dims == 2 else d.unsqueeze(0)
-        for e in range(n_envs):
-            counts[e] += int(d[e].sum())
-    return counts
+def evaluation_seeds(seed: int, trials: int) -> list[int]:
+    """The world seeds of an evaluation's ``trials`` episodes: distinct, in [EPISODE_SEED_MIN, 2^31), drawn
+    from ``seed`` alone (not from the number of workers or the backend); the first n of a longer evaluation are
+    the n of a shorter one."""
+    rng = np.random.default_rng(np.random.SeedSequence([EVAL_SEED_TAG, int(seed)]))
+    out: list[int] = []
+    while len(out) < trials:
+        s = int(rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
+        if s not in out:
+            out.append(s)
+    return out
+
+
+EVAL_SEED_TAG = 0xE7A1   # keeps the evaluation's seed stream apart from other uses of the same small ints
+
+
+def shares(seeds: list[int], workers: int) -> list[list[int]]:
+    """Deal ``seeds`` to ``workers`` envs round-robin (env j: seeds j, j + W, ...), dropping empty shares."""
+    return [seeds[j::workers] for j in range(min(workers, len(seeds)))]
 
 
 def _load_checked(task: str, policy_dir: Path, video: bool):
@@ -111,35 +152,30 @@ def _load_checked(task: str, policy_dir: Path, video: bool):
     return policy, export_cfg, (env_cams, image_size)
 
 
-def _collect(env, module: ChunkPolicy, n_envs: int, quota: int, max_chunks: int, desc: str,
-             progress: bool) -> list[TensorDictBase]:
-    """Run the collector until every env has finished ``quota`` episodes; the batches (n_envs, T) of chunks."""
+def _collect(env, module: ChunkPolicy, episodes: EpisodeAssembler, max_chunks: int, desc: str,
+             progress: bool) -> None:
+    """Run the collector until ``episodes`` has every wanted seed's episode."""
     from torchrl.collectors import Collector
     from tqdm import tqdm
 
-    # trust_policy: no probing forward pass; the module is stateless, so no InitTracker is needed
+    n_envs = max(1, env.batch_size.numel())
+    # trust_policy: no probing forward pass; the module's only state is per row and reset by the env's own signal
     collector = Collector(env, module, frames_per_batch=n_envs * 4, total_frames=-1, trust_policy=True,
                           auto_register_policy_transforms=False)
-    batches: list[TensorDictBase] = []
-    bar = tqdm(total=quota * n_envs, desc=desc, unit="ep", disable=not progress)
-    done_prev = 0
+    bar = tqdm(total=len(episodes.wanted), desc=desc, unit="ep", disable=not progress)
     try:
         for batch in collector:
-            batches.append(batch.clone())
-            counts = _episode_done_counts(batches, n_envs)
-            done_now = sum(min(c, quota) for c in counts)
-            bar.update(done_now - done_prev)
-            done_prev = done_now
-            if all(c >= quota for c in counts):
+            episodes.add(batch.clone())
+            bar.update(len(episodes.complete) - bar.n)
+            if not episodes.missing:
                 break
-            if sum(b.numel() for b in batches) > 20 * quota * n_envs * max_chunks:
+            if episodes.steps > 20 * len(episodes.wanted) * max_chunks + 20 * n_envs * max_chunks:
                 raise RuntimeError("evaluation did not finish its episodes (env never done?)")
     finally:
         bar.close()
         collector.shutdown()  # also closes the env
         if not env.is_closed:
             env.close()
-    return batches
 
 
 def episode_record(ep: list[TensorDictBase], mode: str, task: str | None = None
@@ -213,32 +249,51 @@ def progress_index(task: str | None) -> int | None:
 
 def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, seed: int = 0,
                  cameras: tuple[str, ...] = (), image_size: int = 96, num_steps: int | None = None,
-                 progress: str | None = None, max_seconds: float | None = None) -> list[list[TensorDictBase]]:
-    """``trials`` episodes of an in-memory ``AdmitDiffPolicy`` on ``task`` through the chunk env (a collector
-    over ``workers`` envs), world seeds drawn from ``seed``; each episode its list of chunk steps.
-    ``progress``: a progress-bar label, or None for no bar."""
+                 progress: str | None = None, max_seconds: float | None = None, backend: str = "local",
+                 address: str | None = None, report: dict | None = None) -> list[list[TensorDictBase]]:
+    """``trials`` episodes of an in-memory ``AdmitDiffPolicy`` on ``task`` through the chunk env, on the world
+    seeds ``evaluation_seeds(seed, trials)`` (dealt to the workers by ``shares``), each episode its list of chunk
+    steps, in seed order. ``backend``: ``"local"`` (a collector over a ``ParallelEnv`` of ``workers`` envs, the
+    policy batched over them) or ``"ray"`` (TorchRL's ``RayCollector``, one env and policy copy per Ray worker,
+    ``evaluation.ray_backend``; ``address``: a running cluster, None starts a local one). Either gives an
+    episode the same seed and the same sampler noise (``ChunkPolicy``). ``report``: filled with what the backend
+    observed (``workers_lost``, ``reruns``). ``progress``: a progress-bar label, or None for no bar."""
     from torchrl.envs import ParallelEnv, SerialEnv
 
     ta = policy.config.action_horizon
+    seeds = evaluation_seeds(seed, trials)
     factory = functools.partial(_make_env, task, mode, ta, cameras, image_size, max_seconds)
-    # workers that render start by spawn: a worker forked from a process that has made an EGL context (the
-    # probe env of _load_checked, a video) hangs in its first render; low-dim workers fork (seconds faster)
-    env = ParallelEnv(workers, factory, mp_start_method="spawn" if cameras else None) if workers > 1 \
-        else SerialEnv(1, factory)
-    env.set_seed(EPISODE_SEED_MIN + 1000 * seed)
-    quota = math.ceil(trials / workers)
     seconds = probe_seconds(task) if max_seconds is None else max_seconds
     max_chunks = math.ceil(seconds / keys.POLICY_DT / ta) + 1
-    batches = _collect(env, ChunkPolicy(policy=policy, seed=seed, num_steps=num_steps), workers, quota, max_chunks,
-                       progress or "", progress is not None)
-    return [ep for env_eps in _episodes_from_batches(batches, workers, quota) for ep in env_eps][:trials]
+    episodes = EpisodeAssembler(seeds)
+    if backend == "ray":
+        from admitdiff.evaluation.ray_backend import collect_on_ray
+
+        module = functools.partial(ChunkPolicy, policy=policy, seed=seed, num_steps=num_steps)
+        info = collect_on_ray(factory, module, episodes, workers, address, max_chunks, progress)
+        if report is not None:
+            report.update(info)
+        return episodes.episodes()
+    if backend != "local":
+        raise ValueError(f"unknown backend {backend!r}; choices are ['local', 'ray']")
+    fns = [functools.partial(factory, episode_seeds=tuple(share)) for share in shares(seeds, workers)]
+    # workers that render start by spawn: a worker forked from a process that has made an EGL context (the
+    # probe env of _load_checked, a video) hangs in its first render; low-dim workers fork (seconds faster)
+    env = ParallelEnv(len(fns), fns, mp_start_method="spawn" if cameras else None) if len(fns) > 1 \
+        else SerialEnv(1, fns)
+    env.set_seed(EPISODE_SEED_MIN + 1000 * seed)    # the extra episodes after an env's share
+    _collect(env, ChunkPolicy(policy=policy, seed=seed, num_steps=num_steps), episodes, max_chunks,
+             progress or "", progress is not None)
+    return episodes.episodes()
 
 
 def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials: int = 20, workers: int = 1,
              video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
-             num_steps: int | None = None, max_seconds: float | None = None) -> dict:
+             num_steps: int | None = None, max_seconds: float | None = None, backend: str = "local",
+             address: str | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
-    ``max_seconds``: the episodes' time limit (s; default the task's ``episode_seconds``)."""
+    ``max_seconds``: the episodes' time limit (s; default the task's ``episode_seconds``). ``backend``,
+    ``address``: see :func:`run_episodes`."""
     if task not in keys.ALL_TASKS:
         raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
     if trials < 1 or workers < 1:
@@ -253,10 +308,11 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     run.mkdir(parents=True, exist_ok=True)
 
     t0 = time.perf_counter()
+    report: dict = {}
     episodes = run_episodes(task, policy, mode, trials, workers, seed, env_cams, image_size, num_steps,
-                            f"eval {task}/{method}" if progress else None, max_seconds)
+                            f"eval {task}/{method}" if progress else None, max_seconds, backend, address, report)
     wall = time.perf_counter() - t0
-    n_envs = workers
+    n_envs = min(workers, trials)
 
     rows = []
     for i, ep in enumerate(episodes):
@@ -275,8 +331,10 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         "task": task, "method": method, "mode": mode, "policy": str(policy_dir.resolve()), "trials": trials,
         "workers": workers, "seed": seed, "episode_seeds": [r["seed"] for r in rows], "commit": _git_commit(),
         "episode_seconds": probe_seconds(task) if max_seconds is None else max_seconds,
-        "wall_s": round(wall, 1), "action_horizon": ta, "policy_batch": n_envs,
-        "latency": "wall time of one batched forward pass over the workers' observations",
+        "wall_s": round(wall, 1), "action_horizon": ta, "backend": backend, **report,
+        "policy_batch": n_envs if backend == "local" else 1,
+        "latency": "wall time of one batched forward pass over the workers' observations" if backend == "local"
+        else "wall time of one forward pass on a Ray worker (its own env's observation)",
         "policy_config": export_cfg, "torch": torch.__version__})
     return summary
 
