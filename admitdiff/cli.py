@@ -174,7 +174,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         for task, policy, mode, out in cells:
             summary = evaluate(task, policy, mode=mode, trials=args.trials, workers=args.workers, video=args.video,
                                out=out, seed=args.seed, max_seconds=args.seconds, backend=args.backend,
-                               address=args.address)
+                               address=args.address, split=args.split)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -312,6 +312,9 @@ def _add_eval_commands(sub) -> None:
                     help="with --backend ray: a running cluster ('auto' or HOST:PORT); default: start a local one")
     ev.add_argument("--video", action="store_true", help="write global-camera mp4s of the first episode per env")
     ev.add_argument("--seed", type=_count(0), default=0, help="evaluation seed (world seeds are drawn from it, >= 1e6)")
+    ev.add_argument("--split", choices=["dev", "test"], default="dev",
+                    help="the world seeds' set: dev (even seeds: anything you tune on) or test (odd seeds: final "
+                         "tables only; never look at them while developing)")
     ev.add_argument("--seconds", type=_positive_float, default=None,
                     help="episode time limit (s; default: the task's episode_seconds)")
     ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>, ':' as '_'); "

@@ -154,9 +154,13 @@ def _resume_args(run_dir: Path) -> list[str]:
     return ["--ckpt_path", "last"] if last_checkpoint(run_dir) is not None else []
 
 
-def _results_complete(path: Path, trials: int) -> bool:
-    s = path / "summary.json"
-    return s.is_file() and json.loads(s.read_text()).get("trials", 0) >= trials
+def _results_complete(path: Path, trials: int, split: str = "dev") -> bool:
+    """A results folder with at least ``trials`` episodes of the evaluation split ``split`` (results written
+    before splits existed count as ``dev``)."""
+    s, m = path / "summary.json", path / "meta.json"
+    if not (s.is_file() and json.loads(s.read_text()).get("trials", 0) >= trials):
+        return False
+    return (json.loads(m.read_text()).get("split", "dev") if m.is_file() else "dev") == split
 
 
 STAGES = ("collect", "train", "eval")
@@ -193,7 +197,7 @@ def _check_vision_store(task: str, store, preset: Preset) -> None:
 
 
 def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages: tuple[str, ...],
-             methods: tuple[str, ...] = tuple(EVALS)) -> list[tuple]:
+             methods: tuple[str, ...] = tuple(EVALS), split: str = "dev") -> list[tuple]:
     """The stages still to run, in order, as (progress Stage, kind, task, name); done ones are skipped (resume)."""
     from admitdiff.data import EpisodeStore
     from admitdiff.data.stats import stats_problem
@@ -215,7 +219,7 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
                 w = stage_weight("train", n=preset.steps[run], method=run)
                 todo.append((Stage(f"[{task}] training {run} ({preset.steps[run]} steps)", w), "train", task, run))
         for method, (_, mode) in ((m, EVALS[m]) for m in EVALS if m in methods) if "eval" in stages else ():
-            if not _results_complete(results / f"{slug}_{method}", preset.trials):
+            if not _results_complete(results / f"{slug}_{method}", preset.trials, split):
                 w = stage_weight("eval", n=preset.trials, workers=preset.workers, method=method)
                 todo.append((Stage(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)", w),
                              "eval", task, method))
@@ -223,7 +227,7 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
 
 
 def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, log, quiet: bool,
-               backend: str = "local", address: str | None = None) -> bool:
+               backend: str = "local", address: str | None = None, split: str = "dev") -> bool:
     """Run one pending stage; False if it could not run (an evaluation whose training has no export)."""
     store, runs_root = root / "data" / keys.task_slug(task), root / "runs" / keys.task_slug(task)
     if kind == "collect":
@@ -251,13 +255,14 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
             return False
         evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
                  out=results / f"{keys.task_slug(task)}_{name}", video=not keys.is_robosuite(task),
-                 progress=not quiet, backend=backend, address=address)
+                 progress=not quiet, backend=backend, address=address, split=split)
     return True
 
 
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
               log=print, stages: tuple[str, ...] = STAGES, quiet: bool = False,
-              methods: tuple[str, ...] = tuple(EVALS), backend: str = "local", address: str | None = None) -> dict:
+              methods: tuple[str, ...] = tuple(EVALS), backend: str = "local", address: str | None = None,
+              split: str = "dev") -> dict:
     """Run (or resume) the study; returns {"report": path, "results": folder of the cells, "timings": this
     run's stage seconds, "all_timings": every run's (also in ``<root>/timings.json``), "summaries": {...}}.
 
@@ -265,7 +270,9 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     evaluate later (a later stage needs the earlier ones' outputs on disk). The report covers whatever
     results exist. ``methods`` (a subset of :data:`EVALS`) evaluates only those and trains only the runs they
     need (:func:`runs_for`). ``backend`` / ``address``: where the evaluation cells run (``"ray"``: every cell
-    through TorchRL's RayCollector on one Ray cluster connection, ``evaluation.ray_backend``). One overall progress line (``admitdiff.progress``) shows the stages done, the elapsed time
+    through TorchRL's RayCollector on one Ray cluster connection, ``evaluation.ray_backend``). ``split``: the
+    evaluation seeds' set (``dev``, or ``test`` for final tables; a results folder of the other split is not
+    reused: :func:`_results_complete`). One overall progress line (``admitdiff.progress``) shows the stages done, the elapsed time
     and the time left; ``quiet`` also turns off each stage's own bars and the third-party messages a user can
     do nothing about (``admitdiff demo``)."""
     bad = sorted(set(stages) - set(STAGES))
@@ -277,7 +284,8 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     if quiet:
         quiet_third_party()
     root = Path(root)
-    results = Path(results) if results else root / "results"
+    # the test split's cells never share a folder with the development ones
+    results = Path(results) if results else root / ("results" if split == "dev" else f"results_{split}")
     timings: dict[str, float] = {}
     # stage wall times of every run of this study (a resumed run keeps what the earlier ones measured)
     timings_path = root / "timings.json"
@@ -287,7 +295,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
         timings[stage] = all_timings[stage] = round(seconds, 1)
         atomic_write_bytes(timings_path, json.dumps(all_timings, indent=1).encode())
 
-    plan = _pending(tasks, preset, root, results, tuple(stages), tuple(methods))
+    plan = _pending(tasks, preset, root, results, tuple(stages), tuple(methods), split)
     progress = StudyProgress([p[0] for p in plan], desc=f"study {preset.name}", log=log)
     cluster = contextlib.nullcontext()
     if backend == "ray" and any(p[1] == "eval" for p in plan):
@@ -299,7 +307,8 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
             for stage, kind, task, name in plan:
                 with progress.stage(stage):
                     t0 = time.perf_counter()
-                    if _run_stage(kind, task, name, preset, root, results, progress.log, quiet, backend, address):
+                    if _run_stage(kind, task, name, preset, root, results, progress.log, quiet, backend, address,
+                                  split):
                         record(f"{task}/{kind}" + (f"/{name}" if name else ""), time.perf_counter() - t0)
     finally:
         progress.close()

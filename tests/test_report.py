@@ -39,7 +39,10 @@ def test_report_builds_every_plot_and_flags_partial_results(tmp_path):
     for png in ("contact_force_boxplot.png", "drawer_force_tracking.png", "door_force_over_time.png"):
         assert (out / png).stat().st_size > 1000
         assert png in text
-    assert "95% [" in text or "95 %" in text
+    # the cells themselves: 19/20 -> 95 % with Wilson's interval [75.1, 99.1] % (scipy's binomtest gives the same,
+    # tests/test_metrics.py); constant per-episode forces -> a std of 0 across episodes, the median peak 2 x 4 N
+    assert "| AdmitDiff (ours) | 95% [76, 99] (n=20) | 95% [76, 99] (n=20) |" in text
+    assert "| AdmitDiff (ours) | 4.0 ± 0.0 (peak 8.0) | 4.0 ± 0.0 (peak 8.0) |" in text
     assert "Dragging" in text and "DoorOpening" in text
     assert "partial (12 of 20 episodes)" in text
     assert "episodes.csv: missing" in text
@@ -86,3 +89,56 @@ def test_report_markdown_copies_media_and_links_them_from_elsewhere(tmp_path):
     assert len([p for p in links if p.endswith(".png")]) == 2   # box plot, drawer tracking (no door run)
     for link in links:
         assert (doc / link).is_file(), link
+
+
+def _cell(root, task, method, seeds, means, peaks, successes, split="dev"):
+    rows = [dict(seed=sd, success=i < successes, duration_s=2.0, contact_fraction=0.5, force_mean_n=m, force_std_n=0.5,
+                 force_peak_n=p, tracking_rmse_n=1.0, jerk_rms=1.0, latency_ms_p50=2.0)
+            for i, (sd, m, p) in enumerate(zip(seeds, means, peaks))]
+    atomic_write_json(root / "meta.json", {"task": task, "method": method, "trials": len(rows), "split": split,
+                                           "seed": 0})
+    write_episodes_csv(root / "episodes.csv", rows)
+
+
+def test_force_figures_and_reduction_match_numbers_computed_by_hand(tmp_path):
+    """Per-episode numbers chosen by hand; every figure of the force table and the reduction computed here."""
+    from admitdiff.evaluation.report import report_markdown
+
+    res, seeds = tmp_path / "results", [11, 13, 15]
+    _cell(res / "drawer_admitdiff", "drawer", "admitdiff", seeds, [2.0, 4.0, 6.0], [5.0, 9.0, 7.0], 3)
+    _cell(res / "drawer_dp", "drawer", "dp", seeds, [8.0, 10.0, 12.0], [20.0, 30.0, 10.0], 1)
+    _cell(res / "drawer_cp", "drawer", "cp", seeds, [6.0, 6.0, 9.0], [9.0, 9.0, 12.0], 2)
+    _cell(res / "door_admitdiff", "door", "admitdiff", seeds[:2], [3.0, 3.0], [4.0, 6.0], 2)
+    _cell(res / "door_dp", "door", "dp", seeds[:2], [6.0, 6.0], [7.0, 7.0], 0)
+    _cell(res / "door_cp", "door", "cp", seeds[:2], [4.0, 4.0], [5.0, 5.0], 1)
+    text = report_markdown([res], tmp_path / "rep")
+    # drawer AdmitDiff: mean of (2, 4, 6) = 4, std across episodes (ddof 1) = 2, median of peaks (5, 9, 7) = 7;
+    # DP: 10 +- 2, median peak 20; CP: mean 7, std sqrt(((-1)^2 + (-1)^2 + 2^2) / 2) = 1.732, median peak 9
+    force_rows = {line.split(" | ")[0]: line for line in text.splitlines() if "(peak" in line}
+    assert force_rows["| AdmitDiff (ours)"] == "| AdmitDiff (ours) | 3.0 ± 0.0 (peak 5.0) | 4.0 ± 2.0 (peak 7.0) |"
+    assert force_rows["| Diffusion policy"] == "| Diffusion policy | 6.0 ± 0.0 (peak 7.0) | 10.0 ± 2.0 (peak 20.0) |"
+    assert force_rows["| Consistency policy"] == "| Consistency policy | 4.0 ± 0.0 (peak 5.0) | 7.0 ± 1.7 (peak 9.0) |"
+    # baselines: door (6 + 4) / 2 = 5, drawer (10 + 7) / 2 = 8.5. Mean of ratios: 1 - (3/5 + 4/8.5) / 2 = 46.47 %;
+    # ratio of means: 1 - (3 + 4) / (5 + 8.5) = 48.15 %
+    assert "46.5% as the mean over 2 tasks" in text and "meets the 40% goal" in text
+    assert "48.1% as 1 - mean(F_AdmitDiff) / mean(F_baselines)" in text
+    # success: drawer 3/3, 1/3, 2/3; door 2/2
+    assert "| AdmitDiff (ours) | 100% [34, 100] (n=2) | 100% [44, 100] (n=3) | 100% |" in text
+    assert "every method of a task ran the same world seeds" in text
+
+
+def test_a_cell_on_other_seeds_or_another_split_is_reported(tmp_path):
+    from admitdiff.evaluation.report import find_runs
+    from admitdiff.evaluation.results import seed_problems
+
+    res = tmp_path / "results"
+    _cell(res / "drawer_admitdiff", "drawer", "admitdiff", [11, 13], [2.0, 4.0], [5.0, 9.0], 2)
+    _cell(res / "drawer_dp", "drawer", "dp", [11, 13], [8.0, 10.0], [20.0, 30.0], 1)
+    assert seed_problems(find_runs([res])[0]) == []
+    _cell(res / "drawer_cp", "drawer", "cp", [11, 17], [6.0, 6.0], [9.0, 9.0], 2)           # one other seed
+    _cell(res / "door_admitdiff", "door", "admitdiff", [12], [3.0], [4.0], 1)
+    _cell(res / "door_dp", "door", "dp", [12], [6.0], [7.0], 0, split="test")                # another split
+    problems = seed_problems(find_runs([res])[0])
+    assert len(problems) == 2
+    assert any("drawer_cp" in p and "other world seeds" in p for p in problems)
+    assert any("door" in p and "test split" in p for p in problems)

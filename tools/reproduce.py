@@ -24,7 +24,8 @@ from pathlib import Path
 
 def main() -> None:
     from admitdiff import keys
-    from admitdiff.evaluation.report import report_markdown
+    from admitdiff.evaluation.report import find_runs, report_markdown
+    from admitdiff.evaluation.results import seeds_line
     from admitdiff.pipeline import EVALS, PRESETS, STAGES, run_study
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
@@ -45,6 +46,9 @@ def main() -> None:
                     help="where the evaluation cells run: local ParallelEnv workers or a Ray cluster (docs/distributed.md)")
     ap.add_argument("--address", default=None, help="with --backend ray: a running cluster (auto, HOST:PORT)")
     ap.add_argument("--workers", type=int, default=None, help="collection and evaluation workers (default: the preset's)")
+    ap.add_argument("--split", choices=["dev", "test"], default="dev",
+                    help="evaluation seeds: dev (tuning, the default) or test (the final tables only: held-out "
+                         "world seeds, cells in <out>/results_test)")
     args = ap.parse_args()
     args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
@@ -52,7 +56,7 @@ def main() -> None:
                                  workers=args.workers or PRESETS[args.preset].workers)
     t0 = time.perf_counter()
     res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods),
-                    backend=args.backend, address=args.address)
+                    backend=args.backend, address=args.address, split=args.split)
     wall = time.perf_counter() - t0
     total = sum(res["all_timings"].values())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -64,10 +68,10 @@ def main() -> None:
     md = [
         "# admitdiff: reproduced results (simulation)", "",
         f"Produced by `python tools/reproduce.py --preset {args.preset}{' --vision' if args.vision else ''} "
+        f"--split {args.split} "
         f"--tasks {' '.join(args.tasks)} --methods {' '.join(args.methods)}` at commit `{commit}`; the stages took {total / 60:.1f} min in all "
         f"(summed over every run of this study folder, `timings.json`; this invocation: {wall / 60:.1f} min).", "",
-        "Seeds: demonstrations use world seeds 0..episodes-1 per task; evaluation worlds are drawn from seed 0 "
-        "(every world seed >= 1,000,000, see each run's meta.json).", "",
+        seeds_line(find_runs([res["results"]])[0]), "",
         "Preset:", "", "```json", json.dumps(dataclasses.asdict(preset), indent=2), "```", "",
         "Stage timings (s):", "", "```json", json.dumps(res["all_timings"], indent=2), "```", "",
         f"Report folder (plots, videos): `{Path(res['report']).parent}`", "",

@@ -23,7 +23,8 @@ import numpy as np
 
 from admitdiff import keys
 from admitdiff.evaluation.metrics import CONTACT_THRESHOLD_N
-from admitdiff.evaluation.results import METHOD_LABELS, METHODS, RunResults, atomic_write_bytes
+from admitdiff.evaluation.results import (METHOD_LABELS, METHODS, RunResults, atomic_write_bytes, seed_problems,
+                                         seeds_line)
 
 TASK_LABELS = {"insertion": "Insertion", "door": "DoorOpening", "drawer": "Dragging", "wipe": "Wiping",
                "draw": "Drawing", "robosuite:door": "robosuite Door", "robosuite:wipe": "robosuite Wipe"}
@@ -86,7 +87,8 @@ def force_table(cells) -> str:
             r = cells.get((t, m))
             s = r.summary() if r else None
             row.append("–" if not s or not math.isfinite(s["force_mean_n"]) else
-                       f"{s['force_mean_n']:.1f} ± {s['force_std_n']:.1f}")
+                       f"{s['force_mean_n']:.1f} ± {_num(s['force_mean_std_n'], '.1f')} "
+                       f"(peak {_num(s['force_peak_median_n'], '.1f')})")
         lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -99,7 +101,7 @@ def outside_table(cells) -> str:
     for t, m, s in _summaries(cells, keys.ROBOSUITE_TASKS):
         lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_fmt_rate(s)} | "
                      f"{_num(s.get('task_progress', math.nan), '.2f')} {PROGRESS_LABELS[t]} | "
-                     f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_std_n'], '.1f')} | "
+                     f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_mean_std_n'], '.1f')} | "
                      f"{_num(s['force_peak_n'], '.1f')} | {_num(s['tracking_rmse_n'], '.2f')} | "
                      f"{_num(s['force_limit_hits'], '.0f')} |")
     return "\n".join(lines)
@@ -237,7 +239,7 @@ def check_targets(cells) -> list[str]:
     """The project's goals: AdmitDiff succeeds at least as often as each baseline on every task, and its
     mean contact force is at least 40 % below the average of DP and CP across the tasks."""
     notes = []
-    ratios = []
+    pairs = []
     for t in keys.TASKS:
         ours = cells.get((t, "admitdiff"))
         if ours is None:
@@ -255,12 +257,29 @@ def check_targets(cells) -> list[str]:
         fb = [cells[(t, b)].summary()["force_mean_n"] for b in ("dp", "cp") if (t, b) in cells]
         fb = [x for x in fb if math.isfinite(x)]
         if fb and math.isfinite(so["force_mean_n"]):
-            ratios.append(1.0 - so["force_mean_n"] / float(np.mean(fb)))
-    if ratios:
-        red = 100 * float(np.mean(ratios))
-        verdict = "meets" if red >= 40 else "FALLS SHORT of"
-        notes.append(f"Mean contact force reduction vs the average of DP and CP: {red:.1f}% "
-                     f"({verdict} the 40% goal; the paper reports 48.8%).")
+            pairs.append((so["force_mean_n"], float(np.mean(fb))))
+    if pairs:
+        notes.append(force_reduction_note(pairs))
+    return notes
+
+
+def force_reduction(pairs: list[tuple[float, float]]) -> tuple[float, float]:
+    """Contact-force reduction (%) of AdmitDiff against the baselines over tasks, from per task (F_ours, F_base)
+    (F_base: the mean of DP's and CP's cell means): the mean of the per-task ratios, 100 (1 - mean_t(F_ours /
+    F_base)), and the ratio of the means, 100 (1 - mean_t(F_ours) / mean_t(F_base))."""
+    ours, base = np.array(pairs, dtype=np.float64).T
+    return 100 * (1 - float(np.mean(ours / base))), 100 * (1 - float(ours.mean() / base.mean()))
+
+
+def force_reduction_note(pairs: list[tuple[float, float]]) -> str:
+    mean_of_ratios, ratio_of_means = force_reduction(pairs)
+    verdict = "meets" if mean_of_ratios >= 40 else "FALLS SHORT of"
+    return (f"Mean contact force reduction vs the average of DP and CP: {mean_of_ratios:.1f}% as the mean over "
+            f"{len(pairs)} tasks of 1 - F_AdmitDiff / F_baselines ({verdict} the 40% goal; the paper reports 48.8%); "
+            f"{ratio_of_means:.1f}% as 1 - mean(F_AdmitDiff) / mean(F_baselines) (F: a cell's mean over episodes "
+            "of the per-episode contact-only mean; F_baselines: the mean of DP's and CP's).")
+
+
     return notes
 
 
@@ -293,11 +312,15 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs, problems = find_runs(run_dirs)
+    problems += seed_problems(runs)
     cells = cells_of(runs)
     md = ["# admitdiff evaluation report", ""]
-    md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), ""]
+    md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), "", seeds_line(runs), ""]
     md += ["## Success rate (paper Table II shape; Wilson 95 % interval in brackets)", "", success_table(cells), ""]
-    md += ["## Contact force (N, mean ± std of per-episode contact-only means)", "", force_table(cells), ""]
+    md += ["## Contact force (N)", "", "Per cell: the mean over its episodes of each episode's contact-only mean "
+           "force, ± the std across episodes of those means, and (in brackets) the median of the episodes' peak "
+           "forces (`evaluation.results.force_stats`; episodes without contact are left out).", "",
+           force_table(cells), ""]
     md += ["## Force tracking, chatter and chunk hand-overs (means over episodes; – where not measured)", "",
            tracking_table(cells), ""]
     if any(t in keys.ROBOSUITE_TASKS for t, _ in cells):

@@ -4,7 +4,8 @@
         meta.json          task, method, mode, policy dir, seeds, trials, commit, wall time, versions
         episodes.csv       one row per episode: seed, success, duration, contact-force stats, RMSE (all contact
                            and steady pull), jerk, latency, chatter, force-limit hits, chunk hand-over steps
-        summary.json       aggregates: success rate with its Wilson 95 % interval, mean force stats, RMSE
+        summary.json       aggregates: success rate with its Wilson 95 % interval, force figures across episodes
+                           (``force_stats``), RMSE
         traces/ep_<seed>.npz   500 Hz traces: force, force_d, pos_d, pos_cmd, pos (each (T, 3)), dt
         videos/ep_<seed>.mp4   global-camera rollout videos (with --video)
 
@@ -82,10 +83,35 @@ def write_traces(path: Path, dt: float, **traces: np.ndarray) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _nanmean(xs) -> float:
+def _finite(xs) -> np.ndarray:
     a = np.asarray([x for x in xs if x is not None], dtype=np.float64)
-    a = a[np.isfinite(a)]
+    return a[np.isfinite(a)]
+
+
+def _nanmean(xs) -> float:
+    a = _finite(xs)
     return float(a.mean()) if a.size else math.nan
+
+
+def force_stats(rows: list[dict]) -> dict:
+    """A cell's contact-force figures from its episodes (each episode's contact-only mean / std / peak, N; an
+    episode without contact has none and is left out):
+
+    - ``force_mean_n``: the mean over episodes of the per-episode means;
+    - ``force_mean_std_n``: the std ACROSS episodes of those per-episode means (ddof 1; NaN below 2 episodes):
+      how much the cell's episodes differ, the "± std" of the tables;
+    - ``force_within_std_n``: the mean over episodes of each episode's own std (how much the force varies
+      inside an episode);
+    - ``force_peak_n`` / ``force_peak_median_n``: the mean / median of the per-episode peaks;
+    - ``force_episodes``: the episodes with contact the figures are over."""
+    means = _finite(r["force_mean_n"] for r in rows)
+    peaks = _finite(r["force_peak_n"] for r in rows)
+    return {"force_mean_n": float(means.mean()) if means.size else math.nan,
+            "force_mean_std_n": float(means.std(ddof=1)) if means.size >= 2 else math.nan,
+            "force_within_std_n": _nanmean(r["force_std_n"] for r in rows),
+            "force_peak_n": float(peaks.mean()) if peaks.size else math.nan,
+            "force_peak_median_n": float(np.median(peaks)) if peaks.size else math.nan,
+            "force_episodes": int(means.size)}
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -95,9 +121,7 @@ def summarize(rows: list[dict]) -> dict:
     return {
         "trials": n, "successes": k, "success_rate": k / n if n else math.nan,
         "wilson95": [lo, hi],
-        "force_mean_n": _nanmean(r["force_mean_n"] for r in rows),
-        "force_std_n": _nanmean(r["force_std_n"] for r in rows),
-        "force_peak_n": _nanmean(r["force_peak_n"] for r in rows),
+        **force_stats(rows),
         "tracking_rmse_n": _nanmean(r["tracking_rmse_n"] for r in rows),
         "jerk_rms": _nanmean(r["jerk_rms"] for r in rows),
         "latency_ms_p50": _nanmean(r["latency_ms_p50"] for r in rows),
@@ -157,3 +181,38 @@ class RunResults:
 
     def videos(self) -> list[Path]:
         return sorted((self.root / "videos").glob("*.mp4"))
+
+
+def seed_problems(runs: list[RunResults]) -> list[str]:
+    """What breaks the same-seeds rule in a set of results folders: for every task, all its cells must have been
+    evaluated on the same split and the same world seeds, in the same order (each cell's ``episodes.csv``); a
+    cell that differs is named with what differs."""
+    problems, by_task = [], {}
+    for r in runs:
+        if r.task is not None and r.rows:
+            by_task.setdefault(r.task, []).append(r)
+    for task, cells in sorted(by_task.items()):
+        ref = cells[0]
+        for c in cells[1:]:
+            if c.meta.get("split", "dev") != ref.meta.get("split", "dev"):
+                problems.append(f"{task}: {c.root} is on the {c.meta.get('split', 'dev')} split, {ref.root} on "
+                                f"the {ref.meta.get('split', 'dev')} split")
+            elif [x["seed"] for x in c.rows] != [x["seed"] for x in ref.rows]:
+                problems.append(f"{task}: {c.root} ran other world seeds than {ref.root}")
+    return problems
+
+
+def seeds_line(runs: list[RunResults]) -> str:
+    """One sentence on the evaluation seeds of ``runs``, read from their files (the split, the evaluation seed,
+    the trials, and whether every method of a task ran the same world seeds)."""
+    if not runs:
+        return "Seeds: no evaluation results."
+    splits = sorted({r.meta.get("split", "dev") for r in runs})
+    seeds = sorted({r.meta.get("seed") for r in runs if r.meta.get("seed") is not None})
+    trials = sorted({len(r.rows) for r in runs})
+    same = "every method of a task ran the same world seeds" if not seed_problems(runs) else \
+        "NOT every method of a task ran the same world seeds (see the report's problems)"
+    return (f"Seeds: evaluation split {'/'.join(splits)} (dev: even world seeds, test: odd, held out), evaluation "
+            f"seed {'/'.join(map(str, seeds)) or '?'}, {'/'.join(map(str, trials))} episodes per cell; {same} "
+            "(each cell's episodes.csv). Demonstrations use world seeds 0..episodes-1 per task.")
+

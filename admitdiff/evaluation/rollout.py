@@ -7,11 +7,12 @@
   baselines and the "w/o FC" ablation).
 - The policy is ``evaluation.policy_module.ChunkPolicy``: the last To observations of the env's stacked
   output in, a whole chunk out, for every env of the batch in one forward pass.
-- The episodes' world seeds are ``evaluation_seeds(seed, trials)`` (>= ``EPISODE_SEED_MIN``, disjoint from the
-  demonstration seeds), dealt round-robin to the envs, which run their share first; every episode also draws
-  its own sampler noise from (seed, world seed). So an episode's result depends on its seed, not on how many
-  workers ran or where (``--backend ray``: ``evaluation.ray_backend``). Short episodes (quick successes, early
-  failures) cannot crowd out long ones: the results are the named seeds' episodes.
+- The episodes' world seeds are ``evaluation_seeds(seed, trials, split)`` (>= ``EPISODE_SEED_MIN``, disjoint from
+  the demonstration seeds; the ``dev`` and ``test`` splits disjoint from each other), dealt round-robin to the
+  envs, which run their share first; every episode also draws its own sampler noise from (seed, world seed).
+  So an episode's result depends on its seed, not on how many workers ran or where (``--backend ray``:
+  ``evaluation.ray_backend``). Short episodes (quick successes, early failures) cannot crowd out long ones:
+  the results are the named seeds' episodes.
 - Per episode: success, duration, contact-force mean/std/peak, force-tracking RMSE (admittance mode),
   jerk, policy latency (``evaluation.metrics``). Written to ``results/<run>/`` (``evaluation.results``).
 """
@@ -106,14 +107,24 @@ class EpisodeAssembler:
         return [self.complete[s] for s in self.wanted if s in self.complete]
 
 
-def evaluation_seeds(seed: int, trials: int) -> list[int]:
+SPLITS = ("dev", "test")
+
+
+def evaluation_seeds(seed: int, trials: int, split: str = "dev") -> list[int]:
     """The world seeds of an evaluation's ``trials`` episodes: distinct, in [EPISODE_SEED_MIN, 2^31), drawn
-    from ``seed`` alone (not from the number of workers or the backend); the first n of a longer evaluation are
-    the n of a shorter one."""
-    rng = np.random.default_rng(np.random.SeedSequence([EVAL_SEED_TAG, int(seed)]))
+    from (``split``, ``seed``) alone (not from the number of workers or the backend); the first n of a longer
+    evaluation are the n of a shorter one.
+
+    ``split``: ``"dev"`` (even world seeds: everything tuned or looked at while developing, the demo, the
+    training-time simulation checks) or ``"test"`` (odd world seeds: only the final tables, ``reproduce.py
+    --split test``). The two sets never share a world, whatever the seeds and trial counts."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown evaluation split {split!r}; choices are {list(SPLITS)}")
+    parity = SPLITS.index(split)
+    rng = np.random.default_rng(np.random.SeedSequence([EVAL_SEED_TAG, parity, int(seed)]))
     out: list[int] = []
     while len(out) < trials:
-        s = int(rng.integers(EPISODE_SEED_MIN, 2**31 - 1))
+        s = EPISODE_SEED_MIN + 2 * int(rng.integers(0, (2**31 - 1 - EPISODE_SEED_MIN) // 2)) + parity
         if s not in out:
             out.append(s)
     return out
@@ -250,18 +261,19 @@ def progress_index(task: str | None) -> int | None:
 def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, seed: int = 0,
                  cameras: tuple[str, ...] = (), image_size: int = 96, num_steps: int | None = None,
                  progress: str | None = None, max_seconds: float | None = None, backend: str = "local",
-                 address: str | None = None, report: dict | None = None) -> list[list[TensorDictBase]]:
+                 address: str | None = None, report: dict | None = None, split: str = "dev"
+                 ) -> list[list[TensorDictBase]]:
     """``trials`` episodes of an in-memory ``AdmitDiffPolicy`` on ``task`` through the chunk env, on the world
-    seeds ``evaluation_seeds(seed, trials)`` (dealt to the workers by ``shares``), each episode its list of chunk
-    steps, in seed order. ``backend``: ``"local"`` (a collector over a ``ParallelEnv`` of ``workers`` envs, the
-    policy batched over them) or ``"ray"`` (TorchRL's ``RayCollector``, one env and policy copy per Ray worker,
+    seeds ``evaluation_seeds(seed, trials, split)`` (dealt to the workers by ``shares``), each episode its list of
+    chunk steps, in seed order. ``backend``: ``"local"`` (a collector over a ``ParallelEnv`` of ``workers`` envs,
+    the policy batched over them) or ``"ray"`` (TorchRL's ``RayCollector``, one env and policy copy per Ray worker,
     ``evaluation.ray_backend``; ``address``: a running cluster, None starts a local one). Either gives an
     episode the same seed and the same sampler noise (``ChunkPolicy``). ``report``: filled with what the backend
-    observed (``workers_lost``, ``reruns``). ``progress``: a progress-bar label, or None for no bar."""
+    observed (``workers_lost``, ``episodes_rerun``). ``progress``: a progress-bar label, or None for no bar."""
     from torchrl.envs import ParallelEnv, SerialEnv
 
     ta = policy.config.action_horizon
-    seeds = evaluation_seeds(seed, trials)
+    seeds = evaluation_seeds(seed, trials, split)
     factory = functools.partial(_make_env, task, mode, ta, cameras, image_size, max_seconds)
     seconds = probe_seconds(task) if max_seconds is None else max_seconds
     max_chunks = math.ceil(seconds / keys.POLICY_DT / ta) + 1
@@ -290,14 +302,16 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
 def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials: int = 20, workers: int = 1,
              video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
              num_steps: int | None = None, max_seconds: float | None = None, backend: str = "local",
-             address: str | None = None) -> dict:
+             address: str | None = None, split: str = "dev") -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
     ``max_seconds``: the episodes' time limit (s; default the task's ``episode_seconds``). ``backend``,
-    ``address``: see :func:`run_episodes`."""
+    ``address``: see :func:`run_episodes`; ``split``: the evaluation seeds' set (:func:`evaluation_seeds`)."""
     if task not in keys.ALL_TASKS:
         raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
     if trials < 1 or workers < 1:
         raise UserError(f"trials and workers must be >= 1, got {trials} and {workers}")
+    if split not in SPLITS:
+        raise UserError(f"unknown evaluation split {split!r}; choices are {list(SPLITS)}")
     if video and keys.is_robosuite(task):
         raise UserError(f"video: {task} runs without cameras here (robosuite tasks are low-dimensional)")
     policy_dir = Path(policy_dir)
@@ -310,7 +324,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     t0 = time.perf_counter()
     report: dict = {}
     episodes = run_episodes(task, policy, mode, trials, workers, seed, env_cams, image_size, num_steps,
-                            f"eval {task}/{method}" if progress else None, max_seconds, backend, address, report)
+                            f"eval {task}/{method}" if progress else None, max_seconds, backend, address, report, split)
     wall = time.perf_counter() - t0
     n_envs = min(workers, trials)
 
@@ -329,7 +343,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     atomic_write_json(run / "summary.json", summary)
     atomic_write_json(run / "meta.json", {
         "task": task, "method": method, "mode": mode, "policy": str(policy_dir.resolve()), "trials": trials,
-        "workers": workers, "seed": seed, "episode_seeds": [r["seed"] for r in rows], "commit": _git_commit(),
+        "workers": workers, "seed": seed, "split": split, "episode_seeds": [r["seed"] for r in rows],
+        "commit": _git_commit(),
         "episode_seconds": probe_seconds(task) if max_seconds is None else max_seconds,
         "wall_s": round(wall, 1), "action_horizon": ta, "backend": backend, **report,
         "policy_batch": n_envs if backend == "local" else 1,

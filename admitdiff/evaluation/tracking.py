@@ -25,8 +25,8 @@ from admitdiff.errors import UserError
 from admitdiff.evaluation.results import RunResults
 
 BACKENDS = ("wandb", "tensorboard", "csv", "none")
-SCALARS = ("success_rate", "success_lo", "success_hi", "trials", "force_mean_n", "force_std_n", "force_peak_n",
-           "tracking_rmse_n", "duration_s")
+SCALARS = ("success_rate", "success_lo", "success_hi", "trials", "force_mean_n", "force_mean_std_n",
+           "force_within_std_n", "force_peak_n", "force_peak_median_n", "tracking_rmse_n", "duration_s")
 STRIP_FRAMES = 6   # frames of the TensorBoard stand-in for a video
 
 

@@ -1,0 +1,23 @@
+"""The evaluation's world seeds: from (split, seed) alone, distinct, prefix-stable, dev and test never shared."""
+
+import pytest
+
+from admitdiff.envs.base import EPISODE_SEED_MIN
+from admitdiff.evaluation.rollout import evaluation_seeds, shares
+
+
+def test_dev_and_test_seeds_are_disjoint_and_prefix_stable():
+    dev, test = evaluation_seeds(0, 200), evaluation_seeds(0, 200, "test")
+    assert len(set(dev)) == 200 and len(set(test)) == 200
+    assert all(s % 2 == 0 for s in dev) and all(s % 2 == 1 for s in test)   # never the same world
+    assert min(dev + test) >= EPISODE_SEED_MIN and max(dev + test) < 2**31
+    assert evaluation_seeds(0, 20) == dev[:20] and evaluation_seeds(0, 50, "test") == test[:50]
+    assert not set(evaluation_seeds(1, 200)) & set(dev)      # another evaluation seed: other worlds
+    with pytest.raises(ValueError, match="split"):
+        evaluation_seeds(0, 5, "val")
+
+
+def test_shares_deal_every_seed_once():
+    seeds = list(range(7))
+    assert shares(seeds, 3) == [[0, 3, 6], [1, 4], [2, 5]]
+    assert shares(seeds[:2], 4) == [[0], [1]]                # no empty share: no idle env
