@@ -102,6 +102,12 @@ def task_slug(task: str) -> str:
 def is_robosuite(task: str) -> bool:
     return task in ROBOSUITE_TASKS
 
+
+# how an evaluation episode ended (the episodes.csv ``outcome`` column): success; the time limit; or the task's
+# own unrecoverable failure (draw: the marker's tip broke; insertion: the plug jammed; robosuite:wipe: robosuite's
+# early termination, an arm-table collision or a joint limit)
+OUTCOMES = ("success", "time-out", "broken tip", "jam", "early termination")
+
 # ---- rates ------------------------------------------------------------------------------------------
 PHYSICS_DT = 0.002                 # s, 500 Hz physics and control
 POLICY_DT = 0.1                    # s, 10 Hz policy, images and chunk point spacing

@@ -62,6 +62,12 @@ def test_eval_writes_results(exported, monkeypatch):
     for col in ("steady_rmse_n", "chatter_n2", "force_limit_hits", "handover_pd_m", "inside_fd_n"):
         assert col in header and col in summary
     assert len(list((root / "res_adm" / "traces").glob("ep_*.npz"))) == 2
+    # how each episode ended: an untrained policy never opens the drawer, which has no failure that ends an
+    # episode, so both ran to the time limit
+    outcomes = [line.split(",")[header.index("outcome")] for line in
+                (root / "res_adm" / "episodes.csv").read_text().splitlines()[1:]]
+    assert outcomes == ["time-out", "time-out"] and summary["outcomes"] == {"time-out": 2}
+    assert meta["split"] == "dev" and all(s % 2 == 0 for s in meta["episode_seeds"])
 
 
 def test_video_cells_on_two_workers_finish(exported):

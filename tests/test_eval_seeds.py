@@ -21,3 +21,15 @@ def test_shares_deal_every_seed_once():
     seeds = list(range(7))
     assert shares(seeds, 3) == [[0, 3, 6], [1, 4], [2, 5]]
     assert shares(seeds[:2], 4) == [[0], [1]]                # no empty share: no idle env
+
+
+def test_episode_outcomes():
+    from admitdiff.evaluation.rollout import episode_outcome
+
+    assert episode_outcome("drawer", True, True) == "success"
+    assert episode_outcome("drawer", False, False) == "time-out"        # ran to the time limit
+    assert episode_outcome("draw", False, True) == "broken tip"         # the env ended it on the task's failure
+    assert episode_outcome("insertion", False, True) == "jam"
+    assert episode_outcome("robosuite:wipe", False, True) == "early termination"
+    with pytest.raises(RuntimeError, match="no failure outcome"):
+        episode_outcome("drawer", False, True)                          # the drawer has no failure that ends it

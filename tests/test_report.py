@@ -91,9 +91,10 @@ def test_report_markdown_copies_media_and_links_them_from_elsewhere(tmp_path):
         assert (doc / link).is_file(), link
 
 
-def _cell(root, task, method, seeds, means, peaks, successes, split="dev"):
+def _cell(root, task, method, seeds, means, peaks, successes, split="dev", failure="time-out"):
     rows = [dict(seed=sd, success=i < successes, duration_s=2.0, contact_fraction=0.5, force_mean_n=m, force_std_n=0.5,
-                 force_peak_n=p, tracking_rmse_n=1.0, jerk_rms=1.0, latency_ms_p50=2.0)
+                 force_peak_n=p, tracking_rmse_n=1.0, jerk_rms=1.0, latency_ms_p50=2.0,
+                 outcome="success" if i < successes else (failure if i == successes else "time-out"))
             for i, (sd, m, p) in enumerate(zip(seeds, means, peaks))]
     atomic_write_json(root / "meta.json", {"task": task, "method": method, "trials": len(rows), "split": split,
                                            "seed": 0})
@@ -125,6 +126,16 @@ def test_force_figures_and_reduction_match_numbers_computed_by_hand(tmp_path):
     # success: drawer 3/3, 1/3, 2/3; door 2/2
     assert "| AdmitDiff (ours) | 100% [34, 100] (n=2) | 100% [44, 100] (n=3) | 100% |" in text
     assert "every method of a task ran the same world seeds" in text
+    # outcomes: DP on the drawer 1 success, 2 time-outs
+    assert "| Dragging | Diffusion policy | 1 | 2 |" in text
+
+
+def test_outcome_column_round_trips_and_counts(tmp_path):
+    from admitdiff.evaluation.results import RunResults
+
+    _cell(tmp_path / "c", "insertion", "dp", [1, 3, 5, 7], [1.0] * 4, [2.0] * 4, 1, failure="jam")
+    s = RunResults(tmp_path / "c").summary()
+    assert s["outcomes"] == {"success": 1, "time-out": 2, "jam": 1}
 
 
 def test_a_cell_on_other_seeds_or_another_split_is_reported(tmp_path):

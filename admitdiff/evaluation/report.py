@@ -107,6 +107,18 @@ def outside_table(cells) -> str:
     return "\n".join(lines)
 
 
+def outcome_table(cells) -> str:
+    """Per cell, the episodes that ended in each outcome (``keys.OUTCOMES``; ``unrecorded``: results written
+    before the outcome column)."""
+    rows = list(_summaries(cells, keys.ALL_TASKS))
+    cols = [o for o in (*keys.OUTCOMES, "unrecorded") if any(s["outcomes"].get(o) for _, _, s in rows)]
+    lines = ["| Task | Method | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
+    for t, m, s in rows:
+        lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | " + " | ".join(str(s["outcomes"].get(o, 0))
+                                                                           for o in cols) + " |")
+    return "\n".join(lines)
+
+
 def _summaries(cells, tasks):
     """(task, method, summary) of every cell present, tasks in ``tasks`` order, methods in METHODS order."""
     for t in tasks:
@@ -323,6 +335,7 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
            force_table(cells), ""]
     md += ["## Force tracking, chatter and chunk hand-overs (means over episodes; – where not measured)", "",
            tracking_table(cells), ""]
+    md += ["## How the episodes ended (episodes per outcome)", "", outcome_table(cells), ""]
     if any(t in keys.ROBOSUITE_TASKS for t, _ in cells):
         md += ["## Outside benchmarks: robosuite's own tasks (not in the averages above)", "", outside_table(cells), ""]
     for title, path in (("Contact force per task and method", plot_force_boxes(cells, out)),

@@ -3,7 +3,8 @@
     results/<run>/
         meta.json          task, method, mode, policy dir, seeds, trials, commit, wall time, versions
         episodes.csv       one row per episode: seed, success, duration, contact-force stats, RMSE (all contact
-                           and steady pull), jerk, latency, chatter, force-limit hits, chunk hand-over steps
+                           and steady pull), jerk, latency, chatter, force-limit hits, chunk hand-over steps,
+                           task progress, outcome (success, time-out or the task's failure: ``keys.OUTCOMES``)
         summary.json       aggregates: success rate with its Wilson 95 % interval, force figures across episodes
                            (``force_stats``), RMSE
         traces/ep_<seed>.npz   500 Hz traces: force, force_d, pos_d, pos_cmd, pos (each (T, 3)), dt
@@ -34,7 +35,9 @@ TRACKING_FIELDS = ("steady_rmse_n", "steady_fraction", "chatter_n2", "force_limi
 # the task's progress coordinate at the episode's end (rollout.task_progress: drawer opening m, door hinge rad,
 # insertion depth m, robosuite:door hinge rad, robosuite:wipe fraction of the markers wiped); NaN where none
 PROGRESS_FIELDS = ("task_progress",)
-EPISODE_FIELDS = EPISODE_FIELDS + TRACKING_FIELDS + PROGRESS_FIELDS
+# how the episode ended (keys.OUTCOMES; rollout.episode_outcome); "" in results written before it
+OUTCOME_FIELDS = ("outcome",)
+EPISODE_FIELDS = EPISODE_FIELDS + TRACKING_FIELDS + PROGRESS_FIELDS + OUTCOME_FIELDS
 METHODS = ("dp", "cp", "admitdiff_wo_fc", "admitdiff")
 METHOD_LABELS = {"dp": "Diffusion policy", "cp": "Consistency policy", "admitdiff_wo_fc": "AdmitDiff w/o FC",
                  "admitdiff": "AdmitDiff (ours)"}
@@ -69,6 +72,8 @@ def read_episodes_csv(path: Path) -> list[dict]:
             for k, v in r.items():
                 if k == "success":
                     row[k] = v in ("True", "true", "1")
+                elif k in OUTCOME_FIELDS:
+                    row[k] = v
                 elif k == "seed":
                     row[k] = int(v)
                 else:
@@ -127,7 +132,16 @@ def summarize(rows: list[dict]) -> dict:
         "latency_ms_p50": _nanmean(r["latency_ms_p50"] for r in rows),
         "duration_s": _nanmean(r["duration_s"] for r in rows),
         **{k: _nanmean(r.get(k, math.nan) for r in rows) for k in TRACKING_FIELDS + PROGRESS_FIELDS},
+        "outcomes": outcome_counts(rows),
     }
+
+
+def outcome_counts(rows: list[dict]) -> dict[str, int]:
+    """Episodes per outcome (``keys.OUTCOMES`` order; ``unrecorded``: results written before the column)."""
+    from admitdiff.keys import OUTCOMES
+
+    seen = [r.get("outcome") or "unrecorded" for r in rows]
+    return {o: seen.count(o) for o in (*OUTCOMES, "unrecorded") if o in seen}
 
 
 class RunResults:

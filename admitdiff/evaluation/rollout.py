@@ -207,13 +207,34 @@ def episode_record(ep: list[TensorDictBase], mode: str, task: str | None = None
                         latencies_s=lat, mode=mode, moving=moving_mask(task, obj.numpy()),
                         force_limited=limits[:, keys.LIMIT_NAMES.index("force_limited")],
                         points=points, chunk_len=valid[0].numel())
+    terminated = bool(nxt[-1].get("terminated").reshape(-1)[0])
     row = {"seed": int(ep[0].get(EPISODE_SEED)[0].reshape(-1)[0]), **m.to_dict(),
-           "task_progress": task_progress(task, obj[-1].numpy())}
+           "task_progress": task_progress(task, obj[-1].numpy()),
+           "outcome": episode_outcome(task, success, terminated)}
     frames = None
     if keys.IMAGE_GLOBAL in ep[0].keys():   # the reset image, then every executed step's
         imgs = [ep[0].get(keys.IMAGE_GLOBAL)[-1:]] + [n.get(keys.IMAGE_GLOBAL)[v] for n, v in zip(nxt, valid)]
         frames = [f.permute(1, 2, 0).numpy() for f in torch.cat(imgs)]
     return row, tr, frames
+
+
+def episode_outcome(task: str | None, success: bool, terminated: bool) -> str:
+    """How an episode ended (``keys.OUTCOMES``): ``success``; ``time-out`` (it ran to the time limit); else the
+    env ended it on the task's own failure (``Task.failure_outcome``: draw's broken tip, insertion's jam;
+    robosuite:wipe's early termination)."""
+    if success:
+        return "success"
+    if not terminated:
+        return "time-out"
+    if task == "robosuite:wipe":
+        return "early termination"
+    from admitdiff.sim.tasks.base import task_class
+
+    kind = task_class(task).failure_outcome if task in keys.TASKS else None
+    if kind is None:
+        raise RuntimeError(f"{task}: an episode ended without success before its time limit, but the task has no "
+                           "failure outcome (Task.failure_outcome)")
+    return kind
 
 
 def moving_mask(task: str | None, object_state: np.ndarray, substeps: int = keys.SUBSTEPS) -> np.ndarray | None:

@@ -113,6 +113,8 @@ class Task(ABC):
 
     name: ClassVar[str]
     object_state_dim: ClassVar[int]
+    # the outcome (keys.OUTCOMES) of an episode that ``failure`` ends; None: the task has no such failure
+    failure_outcome: ClassVar[str | None] = None
 
     def __init__(self, cfg: TaskConfig):
         self.cfg = cfg

@@ -109,6 +109,7 @@ class DrawTask(Task):
 
     name = "draw"
     object_state_dim = OBJECT_STATE_DIM   # layout: MARKER_DATUM, TIP_POS, PATH_KEY_XY, INKED_FRACTION
+    failure_outcome = "broken tip"
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)
