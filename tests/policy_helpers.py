@@ -9,15 +9,18 @@ from admitdiff.models.config import CTMConfig, EDMConfig, EncoderConfig, PolicyC
 from admitdiff.models.policy import AdmitDiffPolicy
 
 
-def tiny_drawer_policy(ta: int, sampler: str = "teacher") -> AdmitDiffPolicy:
+def tiny_drawer_policy(ta: int, sampler: str = "teacher", init_seed: int = 0) -> AdmitDiffPolicy:
     """``sampler``: "teacher" (2 Heun steps: noise only at the start) or "student" (3-step CTM gamma
-    sampling, gamma 0.5: fresh noise at every step too)."""
+    sampling, gamma 0.5: fresh noise at every step too). The weights are drawn from ``init_seed`` (the same
+    policy in every process), without touching torch's global RNG."""
     ctm = CTMConfig(sample_sigmas=(2.0, 0.5), gamma=0.5) if sampler == "student" else CTMConfig()
     cfg = PolicyConfig(method="admitdiff", sampler=sampler, task="drawer", cameras=(), object_state_dim=3,
                        action_horizon=ta, unet=UNetConfig(down_dims=(16, 32), time_embed_dim=16),
                        encoder=EncoderConfig(lowdim_hidden_dim=16, lowdim_feature_dim=8), edm=EDMConfig(num_steps=2),
                        ctm=ctm)
-    pol = AdmitDiffPolicy(cfg)
+    with torch.random.fork_rng():
+        torch.manual_seed(init_seed)
+        pol = AdmitDiffPolicy(cfg)
     pol.set_stats(tiny_drawer_stats(cfg))
     return pol
 

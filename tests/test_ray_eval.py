@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from admitdiff.envs.base import TRACE_KEYS
 from admitdiff.evaluation import rollout
@@ -19,11 +20,14 @@ from policy_helpers import tiny_drawer_policy, tiny_drawer_stats
 
 pytestmark = pytest.mark.mujoco
 TRIALS, SECONDS, SEED = 4, 1.0, 3
-# The local path runs the policy batched over its envs with torch's threads, a Ray worker on one thread and one
-# env: float32 forward passes that differ by rounding (measured: <= 5e-7 in every 500 Hz trace of these
-# episodes). Anything wrong in the seeds or the noise streams moves them by orders of magnitude more (two
-# episodes' traces differ by ~1e-2 m and ~9 N).
-TOL = 1e-5
+# A Ray worker runs one env and the policy on one thread (Ray sets OMP_NUM_THREADS=1 for a 1-CPU actor): the
+# local path with one env on one thread computes the same floats, so its episodes must be equal bit for bit.
+# A ParallelEnv of 2 runs the policy batched over both envs, and a float32 forward pass over a batch of 2 rounds
+# differently from two of 1 (~1e-7); the 500 Hz closed loop carries that into the traces (measured here: at most
+# 1.1e-5 in an episode pressing 29 N). Wrong seeds or noise streams move them by far more (two episodes differ by
+# ~1e-2 m and ~9 N).
+PARALLEL_TOL = 1e-3
+WALL_CLOCK = ("latency_ms_p50",)     # the only per-episode number that is a timing
 
 
 def _records(episodes):
@@ -36,30 +40,44 @@ def policy():
 
 
 @pytest.fixture(scope="module")
-def parallel_env_run(policy):
-    return _records(run_episodes("drawer", policy, "admittance", TRIALS, workers=2, seed=SEED, max_seconds=SECONDS))
+def one_thread_run(policy):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _records(run_episodes("drawer", policy, "admittance", TRIALS, workers=1, seed=SEED, max_seconds=SECONDS))
+    finally:
+        torch.set_num_threads(threads)
 
 
-def _assert_same_episodes(a, b):
+def _assert_identical(a, b):
     assert [r["seed"] for r, _ in a] == [r["seed"] for r, _ in b]
     for (ra, ta), (rb, tb) in zip(a, b):
-        assert ra["success"] == rb["success"] and ra["duration_s"] == rb["duration_s"]
-        for key in ("force_mean_n", "force_peak_n", "force_std_n"):
-            assert ra[key] == pytest.approx(rb[key], rel=TOL, abs=TOL), key
+        np.testing.assert_equal({k: v for k, v in ra.items() if k not in WALL_CLOCK},
+                                {k: v for k, v in rb.items() if k not in WALL_CLOCK})
         for key in TRACE_KEYS:
-            np.testing.assert_allclose(ta[key], tb[key], rtol=0, atol=TOL, err_msg=key)
+            assert np.array_equal(ta[key], tb[key]), key
 
 
-def test_ray_workers_give_the_parallel_env_episodes(policy, parallel_env_run):
+def test_ray_workers_give_the_local_paths_episodes(policy, one_thread_run):
     report = {}
     on_ray = _records(run_episodes("drawer", policy, "admittance", TRIALS, workers=2, seed=SEED, max_seconds=SECONDS,
                                    backend="ray", report=report))
     assert report == {"workers_lost": 0, "episodes_rerun": 0}
     assert [r["seed"] for r, _ in on_ray] == evaluation_seeds(SEED, TRIALS)   # the seeds the evaluation names
-    _assert_same_episodes(on_ray, parallel_env_run)
+    _assert_identical(on_ray, one_thread_run)                                # bit for bit
     # not trivially equal: the episodes' worlds and sampled chunks differ from each other
     (_, t0), (_, t1) = on_ray[:2]
     assert np.abs(t0["trace_pos"] - t1["trace_pos"]).max() > 1e-3
+    # the ParallelEnv path (policy batched over 2 envs): the same episodes up to the batch's float rounding
+    parallel = _records(run_episodes("drawer", policy, "admittance", TRIALS, workers=2, seed=SEED,
+                                     max_seconds=SECONDS))
+    assert [r["seed"] for r, _ in parallel] == [r["seed"] for r, _ in on_ray]
+    for (ra, ta), (rb, tb) in zip(on_ray, parallel):
+        assert (ra["success"], ra["duration_s"], ra["outcome"]) == (rb["success"], rb["duration_s"], rb["outcome"])
+        for key in ("force_mean_n", "force_peak_n", "force_std_n"):
+            assert ra[key] == pytest.approx(rb[key], rel=PARALLEL_TOL, abs=PARALLEL_TOL), key
+        for key in TRACE_KEYS:
+            np.testing.assert_allclose(ta[key], tb[key], rtol=0, atol=PARALLEL_TOL, err_msg=key)
 
 
 def _ray_collector_pids() -> list[int]:
@@ -73,7 +91,7 @@ def _ray_collector_pids() -> list[int]:
     return pids
 
 
-def test_a_killed_worker_still_yields_every_episode_once(policy, parallel_env_run, monkeypatch):
+def test_a_killed_worker_still_yields_every_episode_once(policy, one_thread_run, monkeypatch):
     """SIGKILL one Ray worker after the first batch arrives: the loss is reported, the unfinished episodes are
     dealt again, and the results hold each requested seed once, equal to the undisturbed run's."""
     add, killed = rollout.EpisodeAssembler.add, []
@@ -91,7 +109,7 @@ def test_a_killed_worker_still_yields_every_episode_once(policy, parallel_env_ru
     on_ray = _records(run_episodes("drawer", policy, "admittance", TRIALS, workers=2, seed=SEED, max_seconds=SECONDS,
                                    backend="ray", report=report))
     assert killed and report["workers_lost"] == 1 and report["episodes_rerun"] >= 1
-    _assert_same_episodes(on_ray, parallel_env_run)
+    _assert_identical(on_ray, one_thread_run)
 
 
 def test_cli_runs_several_cells_on_ray(policy, tmp_path):

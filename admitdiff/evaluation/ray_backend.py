@@ -33,7 +33,7 @@ from admitdiff.errors import UserError
 from admitdiff.evaluation.rollout import EpisodeAssembler, shares
 
 # environment variables a worker needs to build the env as the driver does (rendering backend, model cache)
-FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "ADMITDIFF_CACHE", "OMP_NUM_THREADS")
+FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "ADMITDIFF_CACHE")   # threads: Ray sets 1 per 1-CPU worker
 MAX_LOSSES = 3   # workers lost in a row without a new complete episode before the evaluation gives up
 
 
