@@ -174,7 +174,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         for task, policy, mode, out in cells:
             summary = evaluate(task, policy, mode=mode, trials=args.trials, workers=args.workers, video=args.video,
                                out=out, seed=args.seed, max_seconds=args.seconds, backend=args.backend,
-                               address=args.address, split=args.split)
+                               address=args.address, split=args.split, num_steps=args.num_steps,
+                               dp_inference=args.dp_inference)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -317,6 +318,11 @@ def _add_eval_commands(sub) -> None:
                          "tables only; never look at them while developing)")
     ev.add_argument("--seconds", type=_positive_float, default=None,
                     help="episode time limit (s; default: the task's episode_seconds)")
+    ev.add_argument("--num-steps", type=_count(1), default=None,
+                    help="sampler steps of a teacher / DDPM policy (default: its export's)")
+    ev.add_argument("--dp-inference", choices=["ancestral", "ddim"], default=None,
+                    help="sample a DP (DDPM) export with DDPM's ancestral steps or deterministic DDIM (with "
+                         "--num-steps, e.g. 16) instead of its export's setting")
     ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>, ':' as '_'); "
                     "with --method the folder of the cells' folders (default: results)")
     ev.add_argument("--log", choices=["wandb", "tensorboard", "csv", "none"], default="wandb",

@@ -96,3 +96,50 @@ def test_ddpm_recovers_both_modes_of_a_bimodal_mixture():
     assert 0.4 <= st["frac1"] <= 0.6, st
     assert st["mean_err"] < 0.1, st
     assert st["far"] < 0.05, st
+
+
+def _ideal_gaussian_eps(sched, mu, s):
+    ab_all = sched.alphas_cumprod
+
+    def eps(x, k, cond):   # E[eps | x_k] for N(mu, s^2) data (see the ancestral test above)
+        ab = ab_all[k].to(x.dtype)[:, None, None]
+        return (1 - ab).sqrt() * (x - ab.sqrt() * mu) / (ab * s ** 2 + 1 - ab)
+    return eps
+
+
+def test_ddim_with_the_ideal_noise_predictor_maps_noise_onto_the_data_gaussian():
+    """Deterministic DDIM (eta 0) is a first-order discretization of the probability-flow ODE: with the ideal
+    predictor of N(mu, s^2) data, x_T ~ N(0, 1) lands on N(mu, s^2) as the steps grow (measured std: 0.122 at 16 of
+    100 steps, 0.144 at 100 of 100, 0.1498 at 1000 of 1000: few steps under-disperse this narrow Gaussian), the
+    mean right at every step count, and every sample a deterministic, order-preserving function of its x_T."""
+    mu, s = 0.2, 0.15
+    g = torch.Generator().manual_seed(3)
+    x_T = torch.randn(40_000, 1, 1, generator=g, dtype=torch.float64)
+    errs = []
+    for t_steps, n in ((100, 16), (100, 100), (1000, 1000)):
+        sched = ddpm.DDPMSchedule.squared_cosine(t_steps)
+        eps = _ideal_gaussian_eps(sched, mu, s)
+        x = ddpm.sample_ddpm(eps, x_T, None, sched, n, clip=True, inference="ddim")
+        assert abs(float(x.mean()) - mu) < 0.005, (t_steps, n)
+        errs.append(abs(float(x.std()) - s) / s)
+        again = ddpm.sample_ddpm(eps, x_T, None, sched, n, clip=True, inference="ddim", generator=g)
+        assert torch.equal(x, again)                                   # eta 0 draws no noise
+        order = torch.argsort(x_T.flatten())
+        assert bool((x.flatten()[order].diff() >= 0).all())            # the ODE's map keeps the order
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 0.005 and errs[0] < 0.25, errs
+
+
+def test_ddim_at_eta_one_is_the_ancestral_ddpm_step():
+    """DDIM's Eq. 16 variance at eta = 1 is DDPM's posterior variance beta~, and then its step is DDPM's
+    posterior mean plus the same noise (worked out in ddim_step's docstring): both steps, the same z."""
+    sched = ddpm.DDPMSchedule.squared_cosine(100)
+    x_k = torch.randn(64, 4, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 0.8
+    eps_hat = torch.randn(64, 4, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    for k, k_prev in ((90, 84), (50, 44), (6, 0)):
+        for clip in (False, True):
+            a = ddpm.ddpm_step(eps_hat, k, k_prev, x_k, sched, clip, torch.Generator().manual_seed(7))
+            b = ddpm.ddim_step(eps_hat, k, k_prev, x_k, sched, clip, 1.0, torch.Generator().manual_seed(7))
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    # the last step (to x_0) is the predicted x_0 for both
+    torch.testing.assert_close(ddpm.ddim_step(eps_hat, 6, -1, x_k, sched, False),
+                               ddpm.ddpm_step(eps_hat, 6, -1, x_k, sched, False))

@@ -90,3 +90,16 @@ def test_wo_fc_label_and_incompatible_policy(exported):
                           "--out", str(root / "res_bad")], capture_output=True, text=True, timeout=600)
     assert res.returncode == 2 and "task" in res.stderr and "door" in res.stderr, res.stderr[-3000:]
     assert not (root / "res_bad").exists()
+
+
+def test_dp_sampled_with_ddim_from_the_command_line(exported):
+    """The same DP export sampled with 4 deterministic DDIM steps: recorded in meta.json; refused for a
+    policy that does not sample with DDPM."""
+    root, pol = exported
+    res = _eval(pol["dp"], root / "res_ddim", "--mode", "position", "--trials", "1", "--seconds", "0.5",
+                "--dp-inference", "ddim", "--num-steps", "4")
+    assert res.returncode == 0, res.stderr[-3000:]
+    meta = json.loads((root / "res_ddim" / "meta.json").read_text())
+    assert meta["sampler"]["ddpm"]["inference"] == "ddim" and meta["sampler"]["num_steps"] == 4
+    bad = _eval(pol["admitdiff"], root / "res_bad", "--trials", "1", "--dp-inference", "ddim")
+    assert bad.returncode == 2 and "not DDPM" in bad.stderr

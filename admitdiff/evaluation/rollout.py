@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import subprocess
@@ -323,10 +324,12 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
 def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials: int = 20, workers: int = 1,
              video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
              num_steps: int | None = None, max_seconds: float | None = None, backend: str = "local",
-             address: str | None = None, split: str = "dev") -> dict:
+             address: str | None = None, split: str = "dev", dp_inference: str | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
     ``max_seconds``: the episodes' time limit (s; default the task's ``episode_seconds``). ``backend``,
-    ``address``: see :func:`run_episodes`; ``split``: the evaluation seeds' set (:func:`evaluation_seeds`)."""
+    ``address``: see :func:`run_episodes`; ``split``: the evaluation seeds' set (:func:`evaluation_seeds`).
+    ``num_steps`` / ``dp_inference``: sample a DDPM policy (DP) with that many steps / ``"ancestral"`` or
+    ``"ddim"`` instead of its export's setting (the same network, another sampler)."""
     if task not in keys.ALL_TASKS:
         raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
     if trials < 1 or workers < 1:
@@ -337,6 +340,10 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         raise UserError(f"video: {task} runs without cameras here (robosuite tasks are low-dimensional)")
     policy_dir = Path(policy_dir)
     policy, export_cfg, (env_cams, image_size) = _load_checked(task, policy_dir, video)
+    if dp_inference is not None:
+        if policy.config.sampler != "ddpm":
+            raise UserError(f"--dp-inference: {policy_dir} samples with {policy.config.sampler!r}, not DDPM")
+        policy.config.ddpm = dataclasses.replace(policy.config.ddpm, inference=dp_inference)
     ta = policy.config.action_horizon
     method = method_label(export_cfg, mode)
     run = Path(out) if out else Path("results") / f"{keys.task_slug(task)}_{method}"
@@ -368,6 +375,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         "commit": _git_commit(),
         "episode_seconds": probe_seconds(task) if max_seconds is None else max_seconds,
         "wall_s": round(wall, 1), "action_horizon": ta, "backend": backend, **report,
+        "sampler": {"kind": policy.config.sampler, "num_steps": num_steps,
+                    "ddpm": dataclasses.asdict(policy.config.ddpm)},
         "policy_batch": n_envs if backend == "local" else 1,
         "latency": "wall time of one batched forward pass over the workers' observations" if backend == "local"
         else "wall time of one forward pass on a Ray worker (its own env's observation)",

@@ -192,8 +192,14 @@ class DDPMConfig:
     num_train_steps: int = 100
     num_inference_steps: int = 100
     max_beta: float = 0.999
+    inference: str = "ancestral"   # "ancestral" (DDPM) or "ddim" (deterministic with eta 0; e.g. 16 steps)
+    eta: float = 0.0               # DDIM's noise scale: 0 deterministic, 1 = DDPM's ancestral variance
 
     def __post_init__(self) -> None:
+        if self.inference not in ("ancestral", "ddim"):
+            raise ValueError(f"ddpm.inference must be 'ancestral' or 'ddim', got {self.inference!r}")
+        if not 0.0 <= self.eta <= 1.0:
+            raise ValueError(f"ddpm.eta must be in [0, 1], got {self.eta}")
         _check_pos_int("ddpm.num_train_steps", self.num_train_steps)
         _check_pos_int("ddpm.num_inference_steps", self.num_inference_steps)
         if self.num_inference_steps > self.num_train_steps:

@@ -3,7 +3,8 @@
 Diffusion Policy's setting: 100 training steps, squared-cosine beta schedule (Nichol & Dhariwal 2021,
 Eq. 17: alpha_bar(t) = cos^2(((t/T + s) / (1 + s)) pi/2), s = 0.008, betas capped at 0.999), epsilon
 prediction, MSE loss, ancestral sampling with the posterior variance beta~_t (DDPM Eq. 7, "fixed small")
-and the predicted x_0 clipped to [-1, 1] (the normalized action range).
+and the predicted x_0 clipped to [-1, 1] (the normalized action range); or DDIM (Song et al. 2021) over
+fewer strided steps, which Diffusion Policy uses on its real robots (``DDPMConfig.inference``).
 
 Shapes: samples (B, T, D); integer timesteps k (B,) in [0, num_train_steps).
 """
@@ -97,15 +98,45 @@ def ddpm_step(eps_hat: Tensor, k: int, k_prev: int, x_k: Tensor, schedule: DDPMS
     return mean + math.sqrt(max(var, 1e-20)) * z
 
 
+def ddim_step(eps_hat: Tensor, k: int, k_prev: int, x_k: Tensor, schedule: DDPMSchedule, clip: bool = True,
+              eta: float = 0.0, generator: rng.Generator = None) -> Tensor:
+    """DDIM step x_k -> x_{k_prev} (Song et al. 2021, Eq. 12; k_prev = -1: the final step, ab_prev = 1):
+    x_prev = sqrt(ab_prev) x0_hat + sqrt(1 - ab_prev - sigma^2) eps_hat + sigma z, with sigma = eta
+    sqrt((1 - ab_prev) / (1 - ab_k)) sqrt(1 - ab_k / ab_prev) (Eq. 16). eta = 0: the deterministic sampler
+    Diffusion Policy runs on its robots; eta = 1: DDPM's ancestral step (the same x_prev as :func:`ddpm_step` for
+    the same z). With ``clip`` x0_hat is clamped to [-1, 1] and eps_hat recomputed from it (as diffusers does),
+    so the two terms stay consistent."""
+    ab = schedule.alphas_cumprod
+    ab_t = float(ab[k])
+    ab_prev = float(ab[k_prev]) if k_prev >= 0 else 1.0
+    x0_hat = (x_k - math.sqrt(1 - ab_t) * eps_hat) / math.sqrt(ab_t)
+    if clip:
+        x0_hat = x0_hat.clamp(-1.0, 1.0)
+        eps_hat = (x_k - math.sqrt(ab_t) * x0_hat) / math.sqrt(1 - ab_t)
+    var = eta ** 2 * (1 - ab_prev) / (1 - ab_t) * (1 - ab_t / ab_prev)
+    x = math.sqrt(ab_prev) * x0_hat + math.sqrt(max(1 - ab_prev - var, 0.0)) * eps_hat
+    if var > 0 and k_prev >= 0:
+        x = x + math.sqrt(var) * rng.randn(x_k.shape, generator, device=x_k.device, dtype=x_k.dtype)
+    return x
+
+
+INFERENCE = ("ancestral", "ddim")   # DDPMConfig.inference: the sampler of a trained eps network
+
+
 @torch.no_grad()
 def sample_ddpm(eps_fn: EpsFn, x_T: Tensor, cond: object, schedule: DDPMSchedule, num_inference_steps: int,
-                clip: bool = True, generator: rng.Generator = None) -> Tensor:
-    """Ancestral sampling from x_T ~ N(0, I) over ``num_inference_steps`` (each one network evaluation)."""
+                clip: bool = True, generator: rng.Generator = None, inference: str = "ancestral",
+                eta: float = 0.0) -> Tensor:
+    """Sampling from x_T ~ N(0, I) over ``num_inference_steps`` evenly strided timesteps (each one network
+    evaluation): ``inference="ancestral"`` (DDPM, :func:`ddpm_step`) or ``"ddim"`` (:func:`ddim_step`, ``eta``)."""
+    if inference not in INFERENCE:
+        raise ValueError(f"unknown DDPM inference {inference!r}; choices are {list(INFERENCE)}")
     steps = inference_timesteps(schedule.num_steps, num_inference_steps)
     x = x_T
     b = x.shape[0]
     for i, k in enumerate(steps):
         k_prev = steps[i + 1] if i + 1 < len(steps) else -1
         eps_hat = eps_fn(x, torch.full((b,), k, device=x.device, dtype=torch.long), cond)
-        x = ddpm_step(eps_hat, k, k_prev, x, schedule, clip, generator)
+        x = ddpm_step(eps_hat, k, k_prev, x, schedule, clip, generator) if inference == "ancestral" else \
+            ddim_step(eps_hat, k, k_prev, x, schedule, clip, eta, generator)
     return x

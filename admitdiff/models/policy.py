@@ -5,7 +5,7 @@ the sampler named by ``config.sampler``:
 
     teacher   EDM denoiser, deterministic Heun sampler, ``edm.num_steps`` steps (2N - 1 evaluations)
     student   CTM two-time network, one jump sigma_max -> sigma_min (1 evaluation), optionally chained
-    ddpm      Diffusion Policy's DDPM, ``ddpm.num_inference_steps`` ancestral steps
+    ddpm      Diffusion Policy's DDPM, ``ddpm.num_inference_steps`` ancestral (or ``ddpm.inference: ddim``) steps
 
 Inference API (the same network in training, evaluation and deployment):
     predict_chunk(obs_window) -> (B, Tp, 28)  obs keys shaped (B, To, ...)
@@ -251,7 +251,8 @@ class AdmitDiffPolicy(nn.Module):
                                    c.ctm.gamma, generator)
         else:
             x = ddpm_lib.sample_ddpm(self.eps, noise, cond, self.ddpm_schedule,
-                                     num_steps or c.ddpm.num_inference_steps, c.clip_sample, generator)
+                                     num_steps or c.ddpm.num_inference_steps, c.clip_sample, generator,
+                                     c.ddpm.inference, c.ddpm.eta)
         return x.clamp(-1.0, 1.0) if c.clip_sample else x
 
     @torch.no_grad()
