@@ -150,8 +150,13 @@ def _eval_cells(args: argparse.Namespace) -> list[tuple[str, Path, str, Path | N
     if bad:
         raise UserError(f"eval --method: unknown {bad}; choices are {list(EVALS)}")
     out = Path(args.out) if args.out else Path("results")
-    return [(t, Path(args.study) / "runs" / task_slug(t) / EVALS[m][0] / "export", EVALS[m][1],
-             out / f"{task_slug(t)}_{m}") for t in tasks for m in args.method]
+    cells = [(t, Path(args.study) / "runs" / task_slug(t) / EVALS[m][0] / "export", EVALS[m][1],
+              out / f"{task_slug(t)}_{m}") for t in tasks for m in args.method]
+    missing = sorted({str(c[1]) for c in cells if not (c[1] / "config.json").is_file()})
+    if missing:   # before any cell runs, not after the first ones
+        raise UserError(f"eval --study {args.study}: no policy export at {', '.join(missing)} (train those runs "
+                        "first, e.g. tools/reproduce.py --stages collect train)")
+    return cells
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
