@@ -225,11 +225,31 @@ def test_draw_inks_inside_the_force_band_only(sims):
 
 
 def test_draw_break_ignores_one_step_impulse(sims):
-    """The break test uses the force low-passed at 5 Hz: one 2 ms step at 30 N moves it by ~1.8 N only."""
-    from admitdiff.sim.tasks.draw import BREAK_FILTER_HZ
-    dt = 0.002
-    a = dt / (1.0 / (2 * math.pi * BREAK_FILTER_HZ) + dt)
-    assert 30.0 * a < sims["draw"].task.p["break_force_n"]
+    """The task's own physics hook, fed the tip's touch reading by hand: one 2 ms step at 30 N moves the 5 Hz
+    low-passed force by 30 a (a = dt / (1 / (2 pi 5 Hz) + dt) = 1.8 N, a first-order filter's closed form) and
+    does not break the tip; 30 N held breaks it within the steps that closed form predicts."""
+    sim = sims["draw"]
+    sim.reset(seed=3)
+    t = sim.task
+    dt, tau = float(sim.model.opt.timestep), 1.0 / (2 * math.pi * 5.0)
+    a, brk = dt / (tau + dt), t.p["break_force_n"]
+    adr = int(t.touch)                                  # the tip's touch sensor: the sensordata the hook reads
+    sim.data.sensordata[adr] = 30.0
+    t.physics_hook(sim)
+    assert t.tip_force_filtered == pytest.approx(30.0 * a, rel=1e-12)
+    sim.data.sensordata[adr] = 0.0
+    for _ in range(50):
+        t.physics_hook(sim)
+    assert not t.broken and t.failure(sim) is None and t.max_tip_force == pytest.approx(30.0 * a, rel=1e-12)
+    # held: y_n = 30 (1 - (1 - a)^n) (from ~0 after the decay) passes brk at n = ceil(log(1 - brk / 30) / log(1 - a))
+    n_break = math.ceil(math.log(1 - brk / 30.0) / math.log(1 - a))
+    sim.data.sensordata[adr] = 30.0
+    for _ in range(n_break - 2):
+        t.physics_hook(sim)
+    assert not t.broken
+    for _ in range(4):
+        t.physics_hook(sim)
+    assert t.broken and t.failure(sim).startswith("broken tip")
 
 
 # ------------------------------------------------------------------------------------------------ insertion
