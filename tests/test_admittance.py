@@ -220,24 +220,30 @@ def test_force_limit_stops_motion_into_contact():
 
 
 def test_force_limit_random_directions_never_increase_force():
+    """Random states, every force F taken as a stiff spring contact along F (k_env: the force BY the surface ON the
+    hand falls by k_env per metre the hand moves along F): over the limit, no step raises |F|, where the same
+    steps without the limit raise it in some states; under it, the limit changes nothing."""
     gen = torch.Generator().manual_seed(0)
-    B = 256
+    B, limit, k_env = 256, 50.0, 2.0e4
     m, b, k = PAPER_GAINS["wipe"]
-    coef = step_coefficients(*(torch.full((3,), x, dtype=F64) for x in (m, b, k)), DT, force_limit=50.0)
+    coef = step_coefficients(*(torch.full((3,), x, dtype=F64) for x in (m, b, k)), DT, force_limit=limit)
     p = torch.randn(B, 3, generator=gen, dtype=F64) * 0.01
     v = torch.randn(B, 3, generator=gen, dtype=F64) * 0.3
     force = torch.randn(B, 3, generator=gen, dtype=F64) * 60
     force_d = torch.randn(B, 3, generator=gen, dtype=F64) * 60
     p_d = torch.randn(B, 3, generator=gen, dtype=F64) * 0.01
+    f_hat = force / force.norm(dim=-1, keepdim=True)
+    over = force.norm(dim=-1) > limit
+
+    def force_after(p_new):   # |F| after the step, against the spring contact along f_hat
+        return (force.norm(dim=-1) - k_env * ((p_new - p) * f_hat).sum(-1)).abs()
+
+    free, *_ = admittance_step(p, v, force, force_d, p_d, _zeros(B), _zeros(B), coef._replace(force_limit=None))
+    assert int((force_after(free) > force.norm(dim=-1))[over].sum()) > 5      # unlimited: some push harder
     for skip in (False, True):
         p_new, v_new, _, _, limited = admittance_step(p, v, force, force_d, p_d, _zeros(B), _zeros(B), coef, skip)
-        f_hat = force / force.norm(dim=-1, keepdim=True)
-        along = ((p_new - p) * f_hat).sum(-1)
-        over = force.norm(dim=-1) > 50.0
         assert torch.equal(limited, over) and int(over.sum()) > 20
-        rate = ((force.norm(dim=-1) - 50.0) / b).clamp_min(0)  # back-off (m/s), B the same on every axis
-        assert float((along - rate * DT)[over].min()) >= -1e-15
-        free, *_ = admittance_step(p, v, force, force_d, p_d, _zeros(B), _zeros(B), coef._replace(force_limit=None))
+        assert bool((force_after(p_new)[over] <= force.norm(dim=-1)[over] + 1e-9).all())
         torch.testing.assert_close(p_new[~over], free[~over], atol=0, rtol=0)
 
 
