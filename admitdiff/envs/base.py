@@ -153,14 +153,14 @@ class ExecutionEnv(EnvBase):
     # EnvBase API
     def seed_next_episode(self, seed: int) -> None:
         """The world seed of the next reset only (a demonstration's ``seed + i``); later resets draw again."""
-        self._queued = [_world_seed(seed)] + list(self._queued)
+        self._queued = (_world_seed(seed), *self._queued)
 
     def schedule_episodes(self, seeds) -> None:
         """The world seeds of the next resets, in order (an evaluation's share of its episode seeds); once they
         are used up, resets draw from the env's RNG again."""
-        self._queued = list(self._queued) + [_world_seed(s) for s in seeds]
+        self._queued = (*self._queued, *(_world_seed(s) for s in seeds))
 
-    _queued: list[int] = []
+    _queued: tuple[int, ...] = ()   # the world seeds of the next resets, in order
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if self._queued:

@@ -14,20 +14,14 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from admitdiff.envs.base import EPISODE_SEED
+from admitdiff.models import rng
 
 LATENCY = "policy_latency_s"   # (1,) s, wall time of the forward pass that predicted this chunk (whole batch)
-
-
-def episode_noise_seed(seed: int, world_seed: int) -> int:
-    """The seed of an episode's sampler noise: a hash of the evaluation seed and the episode's world seed
-    (numpy's SeedSequence), so episodes' streams are independent and do not depend on where they run."""
-    return int(np.random.SeedSequence([int(seed), int(world_seed)]).generate_state(1, np.uint64)[0]) >> 1
 
 
 class ChunkPolicy(TensorDictModuleBase):
@@ -37,7 +31,7 @@ class ChunkPolicy(TensorDictModuleBase):
         policy (AdmitDiffPolicy): the loaded export; its config sets To (``obs_horizon``), Ta
             (``action_horizon``) and the observation keys.
         seed (int): seeds the sampler's noise. Every episode draws from its own generator, seeded by
-            ``episode_noise_seed(seed, world seed)`` (the env's ``episode_seed``) when the episode starts, so an
+            ``models.rng.mix_seed(seed, world seed)`` (the env's ``episode_seed``) when the episode starts, so an
             episode samples the same chunks whichever worker, batch or backend runs it. Without an
             ``episode_seed`` in the input, one generator seeded by ``seed`` draws for the whole batch.
         num_steps (int, optional): sampler steps for the teacher / DDPM (default: the config's).
@@ -92,7 +86,7 @@ class ChunkPolicy(TensorDictModuleBase):
             x = x if batched else x.unsqueeze(0)
             window[key] = x[:, -self.obs_horizon:].to(self.policy.device)   # (B, To, ...)
         t0 = time.perf_counter()
-        gen = self._episode_generators(td, batched) if td.get(EPISODE_SEED, None) is not None else self.generator
+        gen = self._episode_generators(td, batched) if EPISODE_SEED in td.keys() else self.generator
         chunk = self.policy.predict_chunk(window, gen, self.num_steps)             # (B, Tp, 28)
         latency = time.perf_counter() - t0
         action = self.policy.executed_points(chunk).to(torch.float64).cpu()          # (B, Ta, 28)
@@ -113,7 +107,7 @@ class ChunkPolicy(TensorDictModuleBase):
         for b, (s, new) in enumerate(zip(seeds.tolist(), fresh)):
             row = self._streams[b]
             if new or row is None or row[0] != s:
-                self._streams[b] = (s, torch.Generator().manual_seed(episode_noise_seed(self.seed, s)))
+                self._streams[b] = (s, torch.Generator().manual_seed(rng.mix_seed(self.seed, s)))
         return [g for _, g in self._streams]
 
     def _fresh(self, td: TensorDictBase, batched: bool) -> torch.Tensor:

@@ -292,9 +292,6 @@ def force_reduction_note(pairs: list[tuple[float, float]]) -> str:
             "of the per-episode contact-only mean; F_baselines: the mean of DP's and CP's).")
 
 
-    return notes
-
-
 def find_runs(run_dirs: list[str | Path]) -> tuple[list[RunResults], list[str]]:
     """The evaluation runs under ``run_dirs`` (each one run, or a folder of runs) and the problems met."""
     runs, problems = [], []
@@ -324,10 +321,11 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs, problems = find_runs(run_dirs)
-    problems += seed_problems(runs)
+    mismatched = seed_problems(runs)
+    problems += mismatched
     cells = cells_of(runs)
     md = ["# admitdiff evaluation report", ""]
-    md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), "", seeds_line(runs), ""]
+    md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), "", seeds_line(runs, mismatched), ""]
     md += ["## Success rate (paper Table II shape; Wilson 95 % interval in brackets)", "", success_table(cells), ""]
     md += ["## Contact force (N)", "", "Per cell: the mean over its episodes of each episode's contact-only mean "
            "force, ± the std across episodes of those means, and (in brackets) the median of the episodes' peak "

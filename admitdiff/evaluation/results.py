@@ -216,17 +216,18 @@ def seed_problems(runs: list[RunResults]) -> list[str]:
     return problems
 
 
-def seeds_line(runs: list[RunResults]) -> str:
+def seeds_line(runs: list[RunResults], mismatched: list[str] | None = None) -> str:
     """One sentence on the evaluation seeds of ``runs``, read from their files (the split, the evaluation seed,
-    the trials, and whether every method of a task ran the same world seeds)."""
+    the trials, and whether every method of a task ran the same world seeds; ``mismatched``: their
+    :func:`seed_problems` when the caller has them already)."""
     if not runs:
         return "Seeds: no evaluation results."
     splits = sorted({r.meta.get("split", "dev") for r in runs})
     seeds = sorted({r.meta.get("seed") for r in runs if r.meta.get("seed") is not None})
     trials = sorted({len(r.rows) for r in runs})
-    same = "every method of a task ran the same world seeds" if not seed_problems(runs) else \
+    mismatched = seed_problems(runs) if mismatched is None else mismatched
+    same = "every method of a task ran the same world seeds" if not mismatched else \
         "NOT every method of a task ran the same world seeds (see the report's problems)"
     return (f"Seeds: evaluation split {'/'.join(splits)} (dev: even world seeds, test: odd, held out), evaluation "
             f"seed {'/'.join(map(str, seeds)) or '?'}, {'/'.join(map(str, trials))} episodes per cell; {same} "
             "(each cell's episodes.csv). Demonstrations use world seeds 0..episodes-1 per task.")
-

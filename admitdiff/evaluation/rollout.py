@@ -82,17 +82,15 @@ class EpisodeAssembler:
 
     def add(self, batch: TensorDictBase) -> None:
         b2 = batch if batch.batch_dims == 2 else batch.unsqueeze(0)        # (n_envs, T)
-        seeds = b2.get(EPISODE_SEED).reshape(*b2.shape, -1)[..., -1]        # (n_envs, T)
-        done = b2.get(("next", "done")).reshape(*b2.shape, -1)[..., 0]
-        for e in range(b2.shape[0]):
-            for t in range(b2.shape[1]):
-                self.steps += 1
-                s = int(seeds[e, t])
-                if s not in self._wanted or s in self.complete:
-                    continue
-                self._current.setdefault(s, []).append(b2[e, t])
-                if bool(done[e, t]):
-                    self.complete[s] = self._current.pop(s)
+        seeds = b2.get(EPISODE_SEED).reshape(*b2.shape, -1)[..., -1].tolist()   # (n_envs, T)
+        done = b2.get(("next", "done")).reshape(*b2.shape, -1)[..., 0].tolist()
+        self.steps += b2.numel()
+        for e, (env_seeds, env_done) in enumerate(zip(seeds, done)):
+            for t, (s, d) in enumerate(zip(env_seeds, env_done)):
+                if s in self._wanted and s not in self.complete:
+                    self._current.setdefault(s, []).append(b2[e, t])
+                    if d:
+                        self.complete[s] = self._current.pop(s)
 
     def drop_partial(self) -> int:
         """Forget the incomplete episodes (their worker is gone); how many there were."""

@@ -185,6 +185,9 @@ class CTMConfig:
             raise ValueError(f"ctm.sample_sigmas must be positive and descending, got {self.sample_sigmas}")
 
 
+DDPM_INFERENCE = ("ancestral", "ddim")   # the samplers of a trained eps network (models.ddpm.sample_ddpm)
+
+
 @dataclass
 class DDPMConfig:
     """DDPM (Ho et al. 2020) baseline as Diffusion Policy: squared-cosine betas, epsilon prediction."""
@@ -196,8 +199,8 @@ class DDPMConfig:
     eta: float = 0.0               # DDIM's noise scale: 0 deterministic, 1 = DDPM's ancestral variance
 
     def __post_init__(self) -> None:
-        if self.inference not in ("ancestral", "ddim"):
-            raise ValueError(f"ddpm.inference must be 'ancestral' or 'ddim', got {self.inference!r}")
+        if self.inference not in DDPM_INFERENCE:
+            raise ValueError(f"ddpm.inference must be one of {list(DDPM_INFERENCE)}, got {self.inference!r}")
         if not 0.0 <= self.eta <= 1.0:
             raise ValueError(f"ddpm.eta must be in [0, 1], got {self.eta}")
         _check_pos_int("ddpm.num_train_steps", self.num_train_steps)

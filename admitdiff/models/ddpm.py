@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from admitdiff.models import rng
+from admitdiff.models.config import DDPM_INFERENCE
 from admitdiff.models.edm import append_dims
 
 # eps(x_k, k, cond) -> predicted noise
@@ -120,17 +121,14 @@ def ddim_step(eps_hat: Tensor, k: int, k_prev: int, x_k: Tensor, schedule: DDPMS
     return x
 
 
-INFERENCE = ("ancestral", "ddim")   # DDPMConfig.inference: the sampler of a trained eps network
-
-
 @torch.no_grad()
 def sample_ddpm(eps_fn: EpsFn, x_T: Tensor, cond: object, schedule: DDPMSchedule, num_inference_steps: int,
                 clip: bool = True, generator: rng.Generator = None, inference: str = "ancestral",
                 eta: float = 0.0) -> Tensor:
     """Sampling from x_T ~ N(0, I) over ``num_inference_steps`` evenly strided timesteps (each one network
     evaluation): ``inference="ancestral"`` (DDPM, :func:`ddpm_step`) or ``"ddim"`` (:func:`ddim_step`, ``eta``)."""
-    if inference not in INFERENCE:
-        raise ValueError(f"unknown DDPM inference {inference!r}; choices are {list(INFERENCE)}")
+    if inference not in DDPM_INFERENCE:
+        raise ValueError(f"unknown DDPM inference {inference!r}; choices are {list(DDPM_INFERENCE)}")
     steps = inference_timesteps(schedule.num_steps, num_inference_steps)
     x = x_T
     b = x.shape[0]

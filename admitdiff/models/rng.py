@@ -31,20 +31,30 @@ is ordered sample-major, so a per-rank count of B x To flattened from (B, To) sl
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from typing import Callable, Sequence, Union
 
 import torch
 from torch import Tensor
 
-__all__ = ["GlobalBatchRNG", "Generator", "randn", "rand", "randint"]
+__all__ = ["GlobalBatchRNG", "Generator", "mix_seed", "randn", "rand", "randint"]
+
+
+def mix_seed(*parts: int) -> int:
+    """A 63-bit seed mixed from integer ``parts`` (a hash, blake2b): nearby inputs give unrelated streams, the same
+    inputs the same stream in every process. The one place seeds are derived from other seeds: a training step's
+    (run seed, optimizer step, micro-batch: ``PolicyModule.step_generator``), an evaluation episode's sampler
+    noise (evaluation seed, world seed: ``ChunkPolicy``)."""
+    digest = hashlib.blake2b(",".join(str(int(p)) for p in parts).encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little") % 2 ** 63
 
 
 @dataclass(frozen=True)
 class GlobalBatchRNG:
     """A generator shared by every data-parallel rank and this rank's slice of the global batch (see the module
     docstring). ``generator`` must hold the same state on every rank (seeded from the run's seed and the step,
-    ``training.distributed.step_seed``)."""
+    ``mix_seed``)."""
 
     generator: torch.Generator
     rank: int = 0

@@ -8,7 +8,7 @@ average, because every random choice is made for the global batch from a stream 
   windows without replacement and keeps its slice (``data.sampler.WindowSampler.set_rank``), so the ranks' windows
   are disjoint in every step;
 * noise, noise levels, CTM times, crops: a per-step generator seeded from the shared seed and the step
-  (:func:`step_seed`), drawn for the global batch and sliced (``models.rng.GlobalBatchRNG``);
+  (``models.rng.mix_seed``), drawn for the global batch and sliced (``models.rng.GlobalBatchRNG``);
 * the loss is a mean over the rank's B windows, so DDP's gradient average is the mean over the N x B; the optimizer
   then steps identically on every rank, and the EMA and the student's target network, updated from those
   weights after the step, stay identical too (no extra communication).
@@ -21,7 +21,6 @@ No Lightning import: ``trainer`` is duck-typed (``global_rank``, ``world_size``,
 
 from __future__ import annotations
 
-import hashlib
 from typing import Any
 
 import torch
@@ -45,13 +44,6 @@ def shared_seed(trainer: Any) -> int:
     if trainer is None:
         return seed
     return int(trainer.strategy.broadcast(seed, src=0))
-
-
-def step_seed(*parts: int) -> int:
-    """A 63-bit seed mixed from ``parts`` (the run's seed, the optimizer step, the micro-batch): nearby inputs give
-    unrelated streams, the same inputs the same stream on every rank and after a resume."""
-    digest = hashlib.blake2b(",".join(str(int(p)) for p in parts).encode(), digest_size=8).digest()
-    return int.from_bytes(digest, "little") % 2 ** 63
 
 
 def check_world_size(recorded: int | None, world_size: int, source: str) -> None:

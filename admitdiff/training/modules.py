@@ -201,7 +201,7 @@ class PolicyModule(L.LightningModule):
             self._seed = distributed.shared_seed(trainer)
         rank, world = distributed.rank_and_world(trainer)
         micro = batch_idx % max(1, int(trainer.accumulate_grad_batches))
-        seed = distributed.step_seed(self._seed, self.global_step, micro)
+        seed = rng.mix_seed(self._seed, self.global_step, micro)
         return GlobalBatchRNG(torch.Generator(device=self.device).manual_seed(seed), rank, world)
 
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
