@@ -13,7 +13,7 @@ def _run(root, task, method, successes, trials, force_level, write_rows=None):
         rows.append(dict(seed=1000 + s, success=s < successes, duration_s=3.0, contact_fraction=0.5,
                          force_mean_n=force_level, force_std_n=1.0, force_peak_n=2 * force_level,
                          tracking_rmse_n=0.8, jerk_rms=1.0, latency_ms_p50=2.0, steady_rmse_n=0.5 + 0.1 * (s % 2),
-                         chatter_n2=force_level / 2, force_limit_hits=3.0, handover_pd_m=0.004, inside_pd_m=0.001,
+                         chatter_n2=force_level / 2, force_limit_hits=8.0 if s % 4 == 0 else 0.0, handover_pd_m=0.004, inside_pd_m=0.001,
                          handover_fd_n=2.0, inside_fd_n=0.25))
         n = 400
         f = np.zeros((n, 3))
@@ -48,8 +48,9 @@ def test_report_builds_every_plot_and_flags_partial_results(tmp_path):
     assert "episodes.csv: missing" in text
     # AdmitDiff 4 N vs the baselines' mean of 9 and 8 N -> 1 - 4/8.5 = 52.9 % reduction: meets the 40 % goal
     assert "52.9%" in text and "meets the 40% goal" in text
-    # the tracking table: steady RMSE the mean of 0.5 and 0.6 N, chatter force_level / 2, steps in mm and N
-    assert "| Dragging | AdmitDiff (ours) | 0.80 | 0.55 | 2.00 | 3 | 4.00 / 1.00 | 2.00 / 0.25 |" in text
+    # the tracking table: steady RMSE the mean of 0.5 and 0.6 N, chatter force_level / 2, the force limit acting
+    # in every 4th episode (5 of 20) for 8 substeps (mean 2 per episode), steps in mm and N
+    assert "| Dragging | AdmitDiff (ours) | 0.80 | 0.55 | 2.00 | 5/20, 2 | 4.00 / 1.00 | 2.00 / 0.25 |" in text
 
 
 def test_report_reads_results_written_before_the_tracking_columns(tmp_path):
@@ -66,7 +67,7 @@ def test_report_reads_results_written_before_the_tracking_columns(tmp_path):
         w.writeheader()
         w.writerows(rows)
     text = build_report([res], tmp_path / "rep").read_text()
-    assert "| Dragging | AdmitDiff (ours) | 0.80 | – | – | – | – / – | – / – |" in text
+    assert "| Dragging | AdmitDiff (ours) | 0.80 | – | – | –, – | – / – | – / – |" in text
 
 
 def test_report_markdown_copies_media_and_links_them_from_elsewhere(tmp_path):

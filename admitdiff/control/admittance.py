@@ -35,6 +35,8 @@ Safety limits (each ``None`` disables it; each one that acts sets a per-env bool
                        remaining "tangential" motion still presses in and the force creeps past the limit
                        (the door task reached 4x its 50 N limit that way). Applied last, so it is never
                        overridden: the back-off wins over the deviation and speed clamps.
+The same limits, in the same order, act on position mode's command in the executor (its velocity
+(p_d - p)/dt; ``control.admittance_numba.position_step``): one protective limit for every controller.
 The limit arithmetic is branch-free clamp/multiply: differentiable, and an exact identity (zero correction,
 zero gradient) where a limit does not act. On CPU the controller also reads the batch maxima of |p - p_d|,
 |p_dot| and |F| once per step (one host sync) and skips the arithmetic of every limit that no env reaches,

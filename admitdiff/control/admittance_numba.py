@@ -43,6 +43,25 @@ def step(p, v, force, force_d, p_d, v_d, a_d, c_force, c_damp, c_stiff, dt, lim,
     for i in range(3):
         vn[i] = (v[i] + c_force[i] * (force[i] - force_d[i]) + c_damp[i] * (v_d[i] - v[i])
                  + c_stiff[i] * (p_d[i] - p[i]) + dt * a_d[i])
+    apply_limits(p, vn, force, p_d, c_force, c_damp, dt, lim, flags)
+    ok = True
+    for i in range(3):
+        v[i] = vn[i]
+        p[i] = p[i] + vn[i] * dt
+        if not np.isfinite(p[i]) or not np.isfinite(v[i]):
+            ok = False
+    return ok
+
+
+@njit(cache=True)
+def apply_limits(p, vn, force, p_d, c_force, c_damp, dt, lim, flags):
+    """The safety limits on the commanded point's new velocity ``vn`` (3,) m/s (in place), in this order:
+    deviation (|p + vn dt - p_d| <= lim[0]), speed (|vn| <= lim[1]), force back-off (|F| > lim[2]: the
+    velocity along F_hat raised to at least (|F| - lim[2]) / b_F, b_F = F_hat^T B F_hat with B = c_damp /
+    c_force, capped at lim[1]). The ONE implementation for both modes: the admittance law's velocity
+    (:func:`step`) and position mode's (:func:`position_step`). Each limit that acts adds 1 to its ``flags``
+    entry; returns how many acted."""
+    acted = 0
     # deviation: the position update would land at e = p + vn dt − p_d; keep |e| <= lim[0]
     if lim[0] < np.inf:
         e0 = p[0] + vn[0] * dt - p_d[0]
@@ -55,6 +74,7 @@ def step(p, v, force, force_d, p_d, v_d, a_d, c_force, c_damp, c_stiff, dt, lim,
             vn[1] += e1 * s / dt
             vn[2] += e2 * s / dt
             flags[0] += 1
+            acted += 1
     if lim[1] < np.inf:
         n = np.sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2])
         if n > lim[1]:
@@ -63,6 +83,7 @@ def step(p, v, force, force_d, p_d, v_d, a_d, c_force, c_damp, c_stiff, dt, lim,
             vn[1] *= s
             vn[2] *= s
             flags[1] += 1
+            acted += 1
     if lim[2] < np.inf:
         fn = np.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])
         if fn > lim[2]:
@@ -78,10 +99,26 @@ def step(p, v, force, force_d, p_d, v_d, a_d, c_force, c_damp, c_stiff, dt, lim,
                 for i in range(3):
                     vn[i] += (rate - along) * force[i] / fn
             flags[2] += 1
+            acted += 1
+    return acted
+
+
+@njit(cache=True)
+def position_step(p, v, force, p_d, c_force, c_damp, dt, lim, flags):
+    """Position mode's commanded point (the paper's "w/o FC"), in place: it goes to ``p_d`` (3,) m at once,
+    i.e. at the velocity (p_d - p) / dt, under the SAME safety limits as the admittance law
+    (:func:`apply_limits`: a real arm's protective limits apply whatever the controller is). Where no limit
+    acts, p = p_d exactly (bit for bit: position mode is unchanged away from the limits); where one acts, p
+    moves at the limited velocity (the force limit backs the command off along F_hat, so position mode's
+    force settles at the limit as admittance mode's does). Returns False if the state is not finite."""
+    vn = np.empty(3)
+    for i in range(3):
+        vn[i] = (p_d[i] - p[i]) / dt
+    exact = apply_limits(p, vn, force, p_d, c_force, c_damp, dt, lim, flags) == 0
     ok = True
     for i in range(3):
         v[i] = vn[i]
-        p[i] = p[i] + vn[i] * dt
+        p[i] = p_d[i] if exact else p[i] + vn[i] * dt
         if not np.isfinite(p[i]) or not np.isfinite(v[i]):
             ok = False
     return ok
@@ -102,14 +139,16 @@ def substep(k, admit, p, v, force, force_d, p_d, v_d, law, dt, flags, tr_force, 
     """Substep ``k`` of one policy step of the executor: record the measured force ``force[:3]`` (N, world)
     in ``tr_force[k]``, then write the point the arm is to track to ``tr_cmd[k]``: with ``admit`` the new
     compliant point of :func:`step` (state (p, v) advanced in place; ``p_d``, ``force_d`` (n, 3) per substep,
-    ``v_d`` (3,) the segment slope, ``a_d`` = 0 as the interpolation's), else ``p_d[k]`` (position mode).
-    Returns False if the admittance state became non-finite."""
+    ``v_d`` (3,) the segment slope, ``a_d`` = 0 as the interpolation's), else position mode's point of
+    :func:`position_step` (``p_d[k]`` wherever no safety limit acts). Both modes count the same limits in
+    ``flags``. Returns False if the state became non-finite."""
     for i in range(3):
         tr_force[k, i] = force[i]
     if not admit:
+        ok = position_step(p, v, force, p_d[k], law[LAW_FORCE], law[LAW_DAMP], dt, law[LAW_LIMITS], flags)
         for i in range(3):
-            tr_cmd[k, i] = p_d[k, i]
-        return True
+            tr_cmd[k, i] = p[i]
+        return ok
     ok = step(p, v, force, force_d[k], p_d[k], v_d, np.zeros(3), law[LAW_FORCE], law[LAW_DAMP], law[LAW_STIFF],
               dt, law[LAW_LIMITS], flags)
     for i in range(3):

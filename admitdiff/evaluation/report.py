@@ -136,13 +136,14 @@ def tracking_table(cells) -> str:
     """Per (task, method): force-tracking RMSE over all contact and over the steady pull, chatter, force-limit
     hits and the chunk hand-over steps of p_d and F_d against those inside a chunk (means over episodes;
     evaluation.metrics defines each)."""
-    lines = ["| Task | Method | RMSE contact (N) | RMSE steady pull (N) | Chatter > 5 Hz (N^2) | Force-limit hits "
-             "(substeps) | p_d step hand-over / inside (mm) | F_d step hand-over / inside (N) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| Task | Method | RMSE contact (N) | RMSE steady pull (N) | Chatter > 5 Hz (N^2) | Force limit: "
+             "episodes triggered, substeps per episode | p_d step hand-over / inside (mm) | F_d step hand-over / "
+             "inside (N) |", "|---|---|---|---|---|---|---|---|"]
     for t, m, s in _summaries(cells, keys.TASKS):
+        limited = "–" if s["limit_episodes"] is None else f"{s['limit_episodes']}/{s['trials']}"
         lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_num(s['tracking_rmse_n'], '.2f')} | "
                      f"{_num(s['steady_rmse_n'], '.2f')} | {_num(s['chatter_n2'], '.2f')} | "
-                     f"{_num(s['force_limit_hits'], '.0f')} | {_num(1e3 * s['handover_pd_m'], '.2f')} / "
+                     f"{limited}, {_num(s['force_limit_hits'], '.0f')} | {_num(1e3 * s['handover_pd_m'], '.2f')} / "
                      f"{_num(1e3 * s['inside_pd_m'], '.2f')} | {_num(s['handover_fd_n'], '.2f')} / "
                      f"{_num(s['inside_fd_n'], '.2f')} |")
     return "\n".join(lines)

@@ -133,7 +133,18 @@ def summarize(rows: list[dict]) -> dict:
         "duration_s": _nanmean(r["duration_s"] for r in rows),
         **{k: _nanmean(r.get(k, math.nan) for r in rows) for k in TRACKING_FIELDS + PROGRESS_FIELDS},
         "outcomes": outcome_counts(rows),
+        "limit_episodes": limit_episodes(rows),
     }
+
+
+def limit_episodes(rows: list[dict]) -> int | None:
+    """Episodes in which the protective force limit acted at least once (``force_limit_hits`` > 0): the same
+    limit for every execution mode (``control.admittance_numba.apply_limits``); None for results written
+    before the column."""
+    hits = [r.get("force_limit_hits", math.nan) for r in rows]
+    if not hits or not all(isinstance(h, (int, float)) and math.isfinite(h) for h in hits):
+        return None
+    return sum(h > 0 for h in hits)
 
 
 def outcome_counts(rows: list[dict]) -> dict[str, int]:

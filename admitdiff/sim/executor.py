@@ -5,7 +5,10 @@ the previous desired point (reached at the end of the previous step) to the new 
 of this one): interp1d for position, fingers and force, Slerp for rotation (``control.interpolate``).
 In ``admittance`` mode every physics step runs the admittance law (``control.admittance``) against the live,
 filtered F/T reading, and the compliant point is what the arm tracks; in ``position`` mode (the paper's
-"w/o FC" ablation) the arm tracks the interpolated pose and F_d is ignored.
+"w/o FC" ablation) the arm tracks the interpolated pose and F_d is ignored. The safety limits (deviation,
+speed, and the force limit's back-off along F, ``conf/task/<task>.yaml``) act in BOTH modes, as a real
+arm's protective limits do whatever its controller: the force tables compare controllers, not safety
+settings (``control.admittance_numba.apply_limits``).
 
 This is the single implementation of the execution loop: the TorchRL transform (``envs``), the scripted
 demonstrators and teleoperation all call it. It drives any robot of the contract ``sim.contract``
@@ -106,10 +109,9 @@ class Executor:
         p_d, v_d, quats, fingers, f_d = self._desired(point)
         admit = self.mode == "admittance"
         seg = Segment(p_d, v_d, quats, fingers, f_d, self._law, self.config.dt, admit)
-        out = self.sim.run_segment(seg, self.point_m, self.velocity_m_s)  # the contract's one call per step
-        if not admit:  # position mode: the compliant point follows p_d, so a switch to admittance starts there
-            self.point_m[:] = p_d[-1]
-            self.velocity_m_s[:] = 0.0
+        # the contract's one call per step; in position mode (p, v) is the commanded point, p_d itself
+        # wherever no safety limit acts (control.admittance_numba.position_step)
+        out = self.sim.run_segment(seg, self.point_m, self.velocity_m_s)
         limits = dict(zip(FLAG_NAMES, (int(x) for x in out.flags)))
         self.last_point = point
         return StepTrace(force=out.force, force_desired=f_d, pos_cmd=out.pos_cmd, pos_desired=p_d, pos=out.pos,
