@@ -63,11 +63,14 @@ def test_wipe_demonstrator_wipes_everything_pressing_with_the_admittance_law(sim
     ratio = np.median(F / F_d)
     assert 0.8 < ratio < 1.0, ratio
     # the same script in position mode ignores F_d: the force is the contact stiffness times how deep the
-    # touched height lies (the filtered F/T lags the 5 cm/s descent), not F_d
+    # touched height lies (the filtered F/T lags the 5 cm/s descent), not F_d. Measured on seed 3: F_d 9.9 N,
+    # admittance 8.2 N, position 13.7 N before position mode had the protective limits (issue 18) and 12.7 N
+    # with them (the 50 N limit backs the command off at the touch-down spikes)
     rec_pos = run_episode("robosuite:wipe", 3, sim=sim, mode="position")
     man_p = rec_pos.steps[DEMO_PHASE] == RobosuiteWipeDemonstrator.phase_names.index("manipulate")
     F_pos = rec_pos.steps[keys.ACTION][man_p][5:, keys.ACTION_FORCE][:, 2]
-    assert abs(np.median(F_pos) - np.median(F_d)) > 2 * abs(np.median(F) - np.median(F_d))
+    assert abs(np.median(F_pos) - np.median(F_d)) > 1.5 * abs(np.median(F) - np.median(F_d))
+    assert np.median(F_pos) > np.median(F_d) + 2.0
 
 
 @pytest.fixture(scope="module")

@@ -3,12 +3,16 @@
     python tools/reproduce.py [--tasks insertion door drawer wipe draw] [--vision] [--out runs/study]
                               [--preset study|long|full] [--results-md docs/results_study.md]
                               [--stages collect train eval] [--methods dp cp admitdiff_wo_fc admitdiff]
+                              [--split dev|test] [--backend local|ray]
+    python tools/reproduce.py --check         # every committed table against its per-episode files
 
 Low-dimensional observations by default (CPU-sized); ``--vision`` trains on the task's cameras instead.
 Resumable: every finished cell (store, training run, evaluation) is skipped on a rerun, so an interrupted
 study continues where it stopped. At the end it writes ``docs/results_study.md`` (``_vision`` with
-``--vision``) with the commit, the seeds, the preset (configs) and the wall time next to the report's tables:
-only numbers this command produced. ``docs/results.md`` quotes and discusses them.
+``--vision``) with the commit, the seeds, the preset (configs) and the wall time next to the report's tables,
+and commits each cell's ``episodes.csv`` and ``meta.json`` to ``docs/results/<preset>[_vision][_test]/``: the
+tables are a generated block of those files (``evaluation.published``), which ``--check`` recomputes (exit 1 on
+any difference). Only numbers this command produced. ``docs/results.md`` quotes and discusses them.
 """
 
 from __future__ import annotations
@@ -17,15 +21,18 @@ import argparse
 import dataclasses
 import json
 import os
+import re
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 
 def main() -> None:
     from admitdiff import keys
-    from admitdiff.evaluation.report import find_runs, report_markdown
-    from admitdiff.evaluation.results import seeds_line
+    from admitdiff.evaluation.published import block, publish
+    from admitdiff.data.store import atomic_write_bytes
+    from admitdiff.evaluation.report import report_markdown
     from admitdiff.pipeline import EVALS, PRESETS, STAGES, run_study
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
@@ -49,7 +56,14 @@ def main() -> None:
     ap.add_argument("--split", choices=["dev", "test"], default="dev",
                     help="evaluation seeds: dev (tuning, the default) or test (the final tables only: held-out "
                          "world seeds, cells in <out>/results_test)")
+    ap.add_argument("--check", action="store_true",
+                    help="regenerate every table block of docs/results*.md from the committed per-episode files "
+                         "(docs/results/) and exit 1 on any difference; runs nothing else")
+    ap.add_argument("--regenerate", action="store_true",
+                    help="rewrite those table blocks from their files (after a deliberate change of the table code)")
     args = ap.parse_args()
+    if args.check or args.regenerate:
+        sys.exit(check_or_regenerate(args.regenerate))
     args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
     preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision,
@@ -63,22 +77,49 @@ def main() -> None:
     # the plots and the first video of each cell, copied next to the results file, with links that work there
     results_md = Path(args.results_md)
     media = results_md.parent / "media" / preset.name
-    report = report_markdown([res["results"]], media, videos_per_cell=1, copy_videos=True,
+    report = report_markdown([res["results"]], media, videos_per_cell=1, copy_videos=True, tables=False,
                              link_prefix=Path(os.path.relpath(media, results_md.parent)).as_posix() + "/")
+    # every cell's episodes.csv + meta.json committed under docs/results/<name>, the tables generated from them
+    name = f"{preset.name}{'_vision' if args.vision else ''}{'_test' if args.split == 'test' else ''}"
+    published = results_md.parent / "results" / name
+    publish(res["results"], published)
+    src = Path(os.path.relpath(published, results_md.parent)).as_posix()
     md = [
         "# admitdiff: reproduced results (simulation)", "",
         f"Produced by `python tools/reproduce.py --preset {args.preset}{' --vision' if args.vision else ''} "
         f"--split {args.split} "
         f"--tasks {' '.join(args.tasks)} --methods {' '.join(args.methods)}` at commit `{commit}`; the stages took {total / 60:.1f} min in all "
         f"(summed over every run of this study folder, `timings.json`; this invocation: {wall / 60:.1f} min).", "",
-        seeds_line(find_runs([res["results"]])[0]), "",
         "Preset:", "", "```json", json.dumps(dataclasses.asdict(preset), indent=2), "```", "",
         "Stage timings (s):", "", "```json", json.dumps(res["all_timings"], indent=2), "```", "",
         f"Report folder (plots, videos): `{Path(res['report']).parent}`", "",
-        report,
+        f"## Tables (generated from the committed per-episode files in `{src}/`; "
+        "`python tools/reproduce.py --check` recomputes them)", "",
+        block(results_md.parent, src, level=3), "",
+        "## Plots and videos (from the run's traces; the traces are not committed)", "",
+        re.sub(r"(?m)^## ", "### ", report),
     ]
-    Path(args.results_md).write_text("\n".join(md))
+    atomic_write_bytes(results_md, "\n".join(md).encode())
     print(f"wrote {args.results_md}; report at {res['report']}")
+
+
+def check_or_regenerate(regenerate: bool) -> int:
+    """``--check`` / ``--regenerate`` over every docs/*.md holding a generated block; the exit status."""
+    from admitdiff.evaluation import published
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    files = [p for p in sorted(docs.glob("*.md")) if published.blocks(p)]
+    if regenerate:
+        for p in files:
+            print(f"{p}: {published.regenerate(p)} block(s) regenerated")
+        return 0
+    bad = [line for p in files for line in published.check(p)]
+    for line in bad:
+        print(line, file=sys.stderr)
+    n = sum(len(published.blocks(p)) for p in files)
+    print(f"checked {n} generated block(s) in {len(files)} file(s): "
+          + ("all agree with their per-episode files" if not bad else f"{len(bad)} differ"))
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":

@@ -96,14 +96,15 @@ def force_table(cells) -> str:
 def outside_table(cells) -> str:
     """robosuite's tasks (outside benchmarks, not in the paper's averages): success by robosuite's own
     ``_check_success``, how far the task got (``task_progress``), contact force and tracking, per method."""
-    lines = ["| Task | Method | Success (robosuite's criterion) | Progress at the end | Contact force mean ± std (N) "
-             "| Peak (N) | RMSE contact (N) | Force-limit hits (substeps) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| Task | Method | Success (robosuite's criterion) | Progress at the end | Contact force mean ± std "
+             "across episodes (N) | Peak, median (N) | RMSE contact (N) | Force limit: episodes triggered, substeps "
+             "per episode |", "|---|---|---|---|---|---|---|---|"]
     for t, m, s in _summaries(cells, keys.ROBOSUITE_TASKS):
         lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_fmt_rate(s)} | "
                      f"{_num(s.get('task_progress', math.nan), '.2f')} {PROGRESS_LABELS[t]} | "
                      f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_mean_std_n'], '.1f')} | "
-                     f"{_num(s['force_peak_n'], '.1f')} | {_num(s['tracking_rmse_n'], '.2f')} | "
-                     f"{_num(s['force_limit_hits'], '.0f')} |")
+                     f"{_num(s['force_peak_median_n'], '.1f')} | {_num(s['tracking_rmse_n'], '.2f')} | "
+                     f"{_limited(s)}, {_num(s['force_limit_hits'], '.0f')} |")
     return "\n".join(lines)
 
 
@@ -128,6 +129,11 @@ def _summaries(cells, tasks):
                 yield t, m, r.summary()
 
 
+def _limited(s: dict) -> str:
+    """'k/n': the episodes of a cell in which the protective force limit acted (– before the column existed)."""
+    return "–" if s["limit_episodes"] is None else f"{s['limit_episodes']}/{s['trials']}"
+
+
 def _num(x: float, fmt: str) -> str:
     return format(x, fmt) if isinstance(x, (int, float)) and math.isfinite(x) else "–"
 
@@ -140,10 +146,9 @@ def tracking_table(cells) -> str:
              "episodes triggered, substeps per episode | p_d step hand-over / inside (mm) | F_d step hand-over / "
              "inside (N) |", "|---|---|---|---|---|---|---|---|"]
     for t, m, s in _summaries(cells, keys.TASKS):
-        limited = "–" if s["limit_episodes"] is None else f"{s['limit_episodes']}/{s['trials']}"
         lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_num(s['tracking_rmse_n'], '.2f')} | "
                      f"{_num(s['steady_rmse_n'], '.2f')} | {_num(s['chatter_n2'], '.2f')} | "
-                     f"{limited}, {_num(s['force_limit_hits'], '.0f')} | {_num(1e3 * s['handover_pd_m'], '.2f')} / "
+                     f"{_limited(s)}, {_num(s['force_limit_hits'], '.0f')} | {_num(1e3 * s['handover_pd_m'], '.2f')} / "
                      f"{_num(1e3 * s['inside_pd_m'], '.2f')} | {_num(s['handover_fd_n'], '.2f')} / "
                      f"{_num(s['inside_fd_n'], '.2f')} |")
     return "\n".join(lines)
@@ -311,9 +316,40 @@ def find_runs(run_dirs: list[str | Path]) -> tuple[list[RunResults], list[str]]:
     return runs, problems
 
 
+def tables_markdown(runs: list[RunResults], problems: list[str]) -> str:
+    """Every table and figure of a report that comes from the cells' ``episodes.csv`` and ``meta.json`` alone
+    (no traces, no paths of this machine): the seeds line, success, contact force, force tracking, outcomes,
+    outside benchmarks, the targets and the problems met. ``evaluation.published`` regenerates exactly this
+    from the committed per-episode files and compares."""
+    mismatched = seed_problems(runs)
+    problems = problems + mismatched
+    cells = cells_of(runs)
+    md = [seeds_line(runs, mismatched), ""]
+    if any(t in keys.TASKS for t, _ in cells) or not cells:  # the paper's tasks (robosuite's are apart, below)
+        md += ["## Success rate (paper Table II shape; Wilson 95 % interval in brackets)", "", success_table(cells),
+               ""]
+        md += ["## Contact force (N)", "", "Per cell: the mean over its episodes of each episode's contact-only "
+               "mean force, ± the std across episodes of those means, and (in brackets) the median of the episodes' "
+               "peak forces (`evaluation.results.force_stats`; episodes without contact are left out).", "",
+               force_table(cells), ""]
+        md += ["## Force tracking, chatter and chunk hand-overs (means over episodes; – where not measured)", "",
+               tracking_table(cells), ""]
+    md += ["## How the episodes ended (episodes per outcome)", "", outcome_table(cells), ""]
+    if any(t in keys.ROBOSUITE_TASKS for t, _ in cells):
+        md += ["## Outside benchmarks: robosuite's own tasks (not in the averages above)", "", outside_table(cells), ""]
+    md += ["## Targets", ""]
+    md += [f"- {n}" for n in check_targets(cells)] or ["- no AdmitDiff run on the paper's tasks to check"]
+    md.append("")
+    if problems:
+        md += ["## Missing or partial results", ""] + [f"- {p}" for p in problems] + [""]
+    return "\n".join(md)
+
+
 def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_per_cell: int | None = None,
-                    copy_videos: bool = False, link_prefix: str = "") -> str:
-    """The report's Markdown text; its plots are written to ``out_dir``.
+                    copy_videos: bool = False, link_prefix: str = "", tables: bool = True) -> str:
+    """The report's Markdown text (:func:`tables_markdown`, then the plots and videos; ``tables=False``: the
+    plots and videos only, for a file that holds the tables as a generated block); its plots are written to
+    ``out_dir``.
 
     Links point into ``out_dir`` (relative to it), each preceded by ``link_prefix`` (the path from wherever the
     text will live to ``out_dir``, e.g. ``"media/study/"``). ``copy_videos`` copies the linked videos into
@@ -322,30 +358,17 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs, problems = find_runs(run_dirs)
-    mismatched = seed_problems(runs)
-    problems += mismatched
     cells = cells_of(runs)
-    md = ["# admitdiff evaluation report", ""]
-    md += ["Runs: " + ", ".join(f"`{r.root}`" for r in runs), "", seeds_line(runs, mismatched), ""]
-    md += ["## Success rate (paper Table II shape; Wilson 95 % interval in brackets)", "", success_table(cells), ""]
-    md += ["## Contact force (N)", "", "Per cell: the mean over its episodes of each episode's contact-only mean "
-           "force, ± the std across episodes of those means, and (in brackets) the median of the episodes' peak "
-           "forces (`evaluation.results.force_stats`; episodes without contact are left out).", "",
-           force_table(cells), ""]
-    md += ["## Force tracking, chatter and chunk hand-overs (means over episodes; – where not measured)", "",
-           tracking_table(cells), ""]
-    md += ["## How the episodes ended (episodes per outcome)", "", outcome_table(cells), ""]
-    if any(t in keys.ROBOSUITE_TASKS for t, _ in cells):
-        md += ["## Outside benchmarks: robosuite's own tasks (not in the averages above)", "", outside_table(cells), ""]
+    md = []
+    if tables:
+        md += ["# admitdiff evaluation report", "", "Runs: " + ", ".join(f"`{r.root}`" for r in runs), "",
+               tables_markdown(runs, problems)]
     for title, path in (("Contact force per task and method", plot_force_boxes(cells, out)),
                         ("Force tracking on Dragging (drawer)", plot_drawer_tracking(cells, out)),
                         ("DoorOpening force over time", plot_door_force_over_time(cells, out))):
-        md.append(f"## {title}")
-        md.append("")
-        md.append(f"![{title}]({link_prefix}{path.name})" if path else "_not available: no matching run with traces_")
-        md.append("")
-    md.append("## Rollout videos")
-    md.append("")
+        md += [f"## {title}", "",
+               f"![{title}]({link_prefix}{path.name})" if path else "_not available: no matching run with traces_", ""]
+    md += ["## Rollout videos", ""]
     links = []
     for r in runs:
         for v in r.videos()[:videos_per_cell]:
@@ -358,15 +381,6 @@ def report_markdown(run_dirs: list[str | Path], out_dir: str | Path, *, videos_p
                          f"{Path(os.path.relpath(v.resolve(), out.resolve())).as_posix()})")
     md += links or ["_none recorded (run `admitdiff eval ... --video`)_"]
     md.append("")
-    md.append("## Targets")
-    md.append("")
-    md += [f"- {n}" for n in check_targets(cells)] or ["- no AdmitDiff run to check"]
-    md.append("")
-    if problems:
-        md.append("## Missing or partial results")
-        md.append("")
-        md += [f"- {p}" for p in problems]
-        md.append("")
     return "\n".join(md)
 
 

@@ -1,0 +1,101 @@
+"""Published results: the per-episode files behind every reported table, committed under ``docs/results/``, and
+the tables regenerated from those files only (issue 18 item 5).
+
+A results file (``docs/results*.md``) holds each generated table set between two markers::
+
+    <!-- admitdiff:tables results/demo_drawer level=3 -->
+    ... report.tables_markdown of the cells in docs/results/demo_drawer (headings at level 3) ...
+    <!-- admitdiff:end -->
+
+The path is relative to the Markdown file's folder; ``results/<name>/<cell>/`` holds each cell's
+``episodes.csv`` and ``meta.json`` (commit, preset, seeds, split, timings), copied there by
+:func:`publish` from a study's results folder. :func:`check` regenerates every block and names each one that
+differs (``python tools/reproduce.py --check``; ``tests/test_published.py`` runs it on the repository), so no
+table cell can be edited by hand or drift from its files.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from admitdiff.data.store import atomic_write_bytes
+
+CELL_FILES = ("episodes.csv", "meta.json")
+BEGIN = "<!-- admitdiff:tables {src} level={level} -->"
+END = "<!-- admitdiff:end -->"
+_BLOCK = re.compile(r"<!-- admitdiff:tables (?P<src>\S+) level=(?P<level>\d) -->\n(?P<body>.*?)<!-- admitdiff:end -->",
+                    re.S)
+
+
+def publish(results_root: str | Path, dest: str | Path) -> list[Path]:
+    """Copy every cell of ``results_root`` (a folder of ``admitdiff eval`` results folders) to ``dest/<cell>/``:
+    its ``episodes.csv`` and ``meta.json`` only (the traces and videos stay in the run). Each file is written
+    atomically; a cell already in ``dest`` is replaced, others are kept. Returns the cell folders written."""
+    src, out = Path(results_root), Path(dest)
+    written = []
+    for cell in sorted(p for p in src.iterdir() if p.is_dir() and (p / "episodes.csv").is_file()):
+        for name in CELL_FILES:
+            if (cell / name).is_file():
+                atomic_write_bytes(out / cell.name / name, (cell / name).read_bytes())
+        written.append(out / cell.name)
+    return written
+
+
+def _shift_headings(text: str, level: int) -> str:
+    """tables_markdown writes level-2 headings; move them to ``level``."""
+    return re.sub(r"(?m)^## ", "#" * level + " ", text)
+
+
+def generate(md_dir: str | Path, src: str, level: int = 3) -> str:
+    """The block's body: :func:`report.tables_markdown` of the cells in ``md_dir/src``, headings at ``level``,
+    paths written as ``src`` (so the text does not depend on where the repository lies)."""
+    from admitdiff.evaluation.report import find_runs, tables_markdown
+
+    root = Path(md_dir) / src
+    runs, problems = find_runs([root])
+    text = tables_markdown(runs, problems).replace(str(root), src)
+    return _shift_headings(text, level).rstrip("\n") + "\n"
+
+
+def block(md_dir: str | Path, src: str, level: int = 3) -> str:
+    """A whole generated block, markers included."""
+    return BEGIN.format(src=src, level=level) + "\n" + generate(md_dir, src, level) + END
+
+
+def check(md_path: str | Path) -> list[str]:
+    """Regenerate every block of ``md_path``; one line per block that differs (its source and first differing
+    line), or whose source folder is missing. Empty: all agree."""
+    md_path = Path(md_path)
+    text = md_path.read_text()
+    bad = []
+    for m in _BLOCK.finditer(text):
+        src, level = m["src"], int(m["level"])
+        if not (md_path.parent / src).is_dir():
+            bad.append(f"{md_path}: block from {src}: the folder {md_path.parent / src} is missing")
+            continue
+        want = generate(md_path.parent, src, level)
+        if m["body"] != want:
+            got_l, want_l = m["body"].splitlines(), want.splitlines()
+            i = next((i for i, (a, b) in enumerate(zip(got_l, want_l)) if a != b), min(len(got_l), len(want_l)))
+            bad.append(f"{md_path}: block from {src} differs from its files at its line {i + 1}: "
+                       f"{(got_l[i] if i < len(got_l) else '<end>')!r} should be "
+                       f"{(want_l[i] if i < len(want_l) else '<end>')!r}")
+    return bad
+
+
+def blocks(md_path: str | Path) -> list[str]:
+    """The source folders of the generated blocks in ``md_path`` (in order)."""
+    return [m["src"] for m in _BLOCK.finditer(Path(md_path).read_text())]
+
+
+def regenerate(md_path: str | Path) -> int:
+    """Rewrite every block of ``md_path`` from its files (after a deliberate change of the table code);
+    returns the number of blocks."""
+    md_path = Path(md_path)
+    text = md_path.read_text()
+    n = len(list(_BLOCK.finditer(text)))
+    new = _BLOCK.sub(lambda m: block(md_path.parent, m["src"], int(m["level"])), text)
+    atomic_write_bytes(md_path, new.encode())
+    return n
+
