@@ -9,7 +9,8 @@ Training goes through the same LightningCLI entry as ``admitdiff fit`` with the 
 budget), so a demo run is an ordinary, inspectable training run: ``runs/<study>/<task>/<method>/``.
 
 Methods (the paper's Table II rows):
-    dp               Diffusion Policy: DDPM, 100 steps, no force in observation or action
+    dp               Diffusion Policy: trained as DDPM (100 steps), sampled with DDIM (16 steps, Preset.dp_inference),
+                     no force in observation or action
     cp               Consistency Policy: EDM teacher -> CTM one-step student, no force
     admitdiff_wo_fc  the AdmitDiff student executed in ``position`` mode (paper's "w/o FC" ablation)
     admitdiff        the AdmitDiff student executed with admittance control
@@ -52,7 +53,13 @@ class Preset:
 
     name: str
     episodes: int = 50               # demonstrations per task
-    trials: int = 20                 # evaluation episodes per method
+    trials: int = 20                 # evaluation episodes per method on the development seeds
+    test_trials: int = 50            # ... on the held-out test seeds (the final tables: Wilson ~ +-13 points)
+    # DP's sampler at evaluation (the same trained network): deterministic DDIM with 16 steps, as Diffusion
+    # Policy samples on its real robots; the training's 100-step DDPM stays checkable with `admitdiff eval
+    # --dp-inference ancestral --num-steps 100` (docs/results.md compares them on one task)
+    dp_inference: str = "ddim"
+    dp_num_steps: int = 16
     workers: int = 2                 # collection and evaluation processes
     steps: dict[str, int] = field(default_factory=lambda: {"admitdiff_teacher": 3000, "admitdiff_student": 1500,
                                                            "dp": 3000, "cp_teacher": 3000, "cp_student": 1500})
@@ -73,8 +80,11 @@ class Preset:
                 raise ValueError(f"Preset.steps: unknown training run {k!r}; choices are {list(TRAININGS)}")
         if self.logger not in ("wandb", "csv", "tensorboard"):
             raise ValueError(f"Preset.logger must be wandb, csv or tensorboard, got {self.logger!r}")
-        if self.episodes < 1 or self.trials < 1 or self.workers < 1:
-            raise ValueError("Preset.episodes, trials and workers must be >= 1")
+        if self.episodes < 1 or self.trials < 1 or self.test_trials < 1 or self.workers < 1:
+            raise ValueError("Preset.episodes, trials, test_trials and workers must be >= 1")
+        if self.dp_inference not in ("ancestral", "ddim") or self.dp_num_steps < 1:
+            raise ValueError(f"Preset.dp_inference must be ancestral or ddim and dp_num_steps >= 1, got "
+                             f"{self.dp_inference!r}, {self.dp_num_steps}")
 
 
 PRESETS = {
@@ -89,7 +99,7 @@ PRESETS = {
     "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
                           "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
-    "smoke": Preset("smoke", episodes=2, trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
+    "smoke": Preset("smoke", episodes=2, trials=2, test_trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
                     lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,
                            "cp_student": 2}),
@@ -253,9 +263,11 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
         if not _has_export(runs_root / run):  # only without the train stage
             log(f"[{task}] not evaluating {name}: {runs_root / run} has no export (train it first)")
             return False
-        evaluate(task, runs_root / run / "export", mode=mode, trials=preset.trials, workers=preset.workers,
+        sampler = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if name == "dp" else {}
+        evaluate(task, runs_root / run / "export", mode=mode, workers=preset.workers,
+                 trials=preset.test_trials if split == "test" else preset.trials,
                  out=results / f"{keys.task_slug(task)}_{name}", video=not keys.is_robosuite(task),
-                 progress=not quiet, backend=backend, address=address, split=split)
+                 progress=not quiet, backend=backend, address=address, split=split, **sampler)
     return True
 
 

@@ -21,6 +21,11 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
         assert summary["trials"] == 2 and summary["method"] == method
     for run in ("admitdiff_teacher", "admitdiff_student", "dp", "cp_teacher", "cp_student"):
         assert (out / "runs" / "drawer" / run / "export" / "model.safetensors").is_file()
+    # DP is evaluated with the study's sampler, DDIM with 16 steps, on the network trained as DDPM
+    dp_meta = json.loads((out / "results" / "drawer_dp" / "meta.json").read_text())
+    assert dp_meta["sampler"]["kind"] == "ddpm" and dp_meta["sampler"]["num_steps"] == 16
+    assert dp_meta["sampler"]["ddpm"]["inference"] == "ddim"
+    assert json.loads((out / "results" / "drawer_cp" / "meta.json").read_text())["sampler"]["num_steps"] is None
     report = (out / "results" / "report" / "report.md").read_text()
     assert "contact_force_boxplot.png" in report and (out / "results" / "report" / "contact_force_boxplot.png").is_file()
     assert list((out / "results" / "drawer_admitdiff" / "videos").glob("*.mp4"))
@@ -47,6 +52,13 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
     assert any(v.endswith(".mp4") for v in links) and any(p.endswith(".png") for p in links)
     assert all((md.parent / link).is_file() for link in links)
     assert json.loads((out / "results" / "drawer_admitdiff" / "summary.json").read_text())["trials"] == 2
+    # every cell's per-episode files are published next to the results file, and its tables are a generated
+    # block of them that the check recomputes
+    from admitdiff.evaluation import published
+
+    pub = md.parent / "results" / "smoke"
+    assert sorted(p.name for p in pub.iterdir()) == [f"drawer_{m}" for m in ("admitdiff", "admitdiff_wo_fc", "cp", "dp")]
+    assert published.blocks(md) == ["results/smoke"] and published.check(md) == []
 
 
 def test_reproduce_vision_smoke_trains_and_evaluates_on_camera_images(tmp_path):
