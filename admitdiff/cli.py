@@ -180,7 +180,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             summary = evaluate(task, policy, mode=mode, trials=args.trials, workers=args.workers, video=args.video,
                                out=out, seed=args.seed, max_seconds=args.seconds, backend=args.backend,
                                address=args.address, split=args.split, num_steps=args.num_steps,
-                               dp_inference=args.dp_inference)
+                               dp_inference=args.dp_inference, execute_points=args.execute_points,
+                               blend_points=args.blend, ensemble=args.ensemble)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -325,6 +326,14 @@ def _add_eval_commands(sub) -> None:
                     help="episode time limit (s; default: the task's episode_seconds)")
     ev.add_argument("--num-steps", type=_count(1), default=None,
                     help="sampler steps of a teacher / DDPM policy (default: its export's)")
+    ev.add_argument("--execute-points", type=_count(1), default=None,
+                    help="execute only the first N points of every chunk (To <= N <= the export's Ta), then predict "
+                         "the next (issue 23; default: the export's Ta, the paper's execution)")
+    ev.add_argument("--blend", type=_count(0), default=0,
+                    help="cross-fade the first N points of each chunk from the previous chunk's overlap (default 0)")
+    ev.add_argument("--ensemble", type=float, default=None, metavar="M",
+                    help="ACT's temporal ensembling: every executed point the mean of every kept chunk's prediction "
+                         "for its step, the k-th oldest weighted exp(-M k) (ACT: 0.01); default off")
     ev.add_argument("--dp-inference", choices=["ancestral", "ddim"], default=None,
                     help="sample a DP (DDPM) export with DDPM's ancestral steps or deterministic DDIM (with "
                          "--num-steps, e.g. 16) instead of its export's setting")

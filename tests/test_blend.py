@@ -76,3 +76,40 @@ def test_a_reset_episode_starts_unblended_and_bad_counts_are_refused():
     assert torch.allclose(second[:, 1], torch.tensor(D, dtype=torch.float64))
     with pytest.raises(ValueError, match="blend_points"):
         ChunkPolicy(policy=OffsetPolicy(), blend_points=4)     # more than the 3-point overlap
+
+
+def _run_ensemble(m: float, chunks: int = 3, fresh_at: int | None = None) -> torch.Tensor:
+    module = ChunkPolicy(policy=OffsetPolicy(), ensemble=m)
+    points = []
+    for c in range(chunks):
+        valid = c > 0 and c != fresh_at
+        td = TensorDict({keys.EE_POS: torch.zeros(2, TA, 3), CHUNK_VALID: torch.full((2, TA), valid)}, batch_size=[2])
+        points.append(module(td)["action"])
+    return torch.cat(points, dim=1)                            # (2, chunks * Ta, 28)
+
+
+@pytest.mark.parametrize("m", [0.0, 0.01, 1.0])
+def test_temporal_ensemble_is_acts_weighted_mean_over_the_chunks_covering_each_step(m):
+    """Chunk c (issued at step Ta c) covers its H = Tp - To + 1 = 7 steps; its y is D c. Step t = Ta c + j is
+    covered by chunk c and, for j < H - Ta = 3, by chunk c - 1 too (the older one, weight 1; the newer e^-m)."""
+    out = _run_ensemble(m)
+    y, x = out[0, :, 1], out[0, :, 0]
+    w_new = torch.exp(torch.tensor(-m, dtype=torch.float64))
+    for t in range(3 * TA):
+        c, j = divmod(t, TA)
+        want = D * c if c == 0 or j >= TP - TO + 1 - TA else D * ((c - 1) + c * w_new) / (1 + w_new)
+        assert float(y[t]) == pytest.approx(float(want), abs=1e-15), (t, m)
+    # what every chunk agrees on is executed exactly; both batch rows alike
+    assert torch.allclose(x, V * torch.arange(3 * TA, dtype=torch.float64))
+    assert torch.equal(out[0], out[1])
+
+
+def test_temporal_ensemble_forgets_a_reset_episode_and_refuses_bad_settings():
+    out = _run_ensemble(0.0, chunks=3, fresh_at=2)
+    # chunk 2 starts a new episode: its steps are its own prediction alone (D * 2), not averaged with chunk 1
+    assert torch.allclose(out[0, 2 * TA:, 1], torch.tensor(2 * D, dtype=torch.float64))
+    assert float(out[0, TA, 1]) == pytest.approx(D / 2)      # chunk 1 was averaged with chunk 0
+    with pytest.raises(ValueError, match="ensemble"):
+        ChunkPolicy(policy=OffsetPolicy(), ensemble=-1.0)
+    with pytest.raises(ValueError, match="ensemble"):
+        ChunkPolicy(policy=OffsetPolicy(), ensemble=0.01, blend_points=1)

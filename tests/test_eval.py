@@ -103,3 +103,26 @@ def test_dp_sampled_with_ddim_from_the_command_line(exported):
     assert meta["sampler"]["ddpm"]["inference"] == "ddim" and meta["sampler"]["num_steps"] == 4
     bad = _eval(pol["admitdiff"], root / "res_bad", "--trials", "1", "--dp-inference", "ddim")
     assert bad.returncode == 2 and "not DDPM" in bad.stderr
+
+
+def test_execution_options_from_the_command_line(exported):
+    """Issue 23's execution options: the first 2 of the export's 8 points per chunk with ACT's ensembling; the
+    episode is executed in chunks of 2 (its traces: 2 policy steps of 50 substeps per chunk) and meta.json
+    records what ran; out-of-range settings are one-line errors before any episode."""
+    import numpy as np
+
+    root, pol = exported
+    res = _eval(pol["admitdiff"], root / "res_ens", "--trials", "1", "--seconds", "1", "--execute-points", "2",
+                "--ensemble", "0.01")
+    assert res.returncode == 0, res.stderr[-3000:]
+    meta = json.loads((root / "res_ens" / "meta.json").read_text())
+    assert meta["action_horizon"] == 2 and meta["execution"] == {
+        "execute_points": 2, "export_action_horizon": 8, "blend_points": 0, "ensemble": 0.01}
+    (trace,) = (root / "res_ens" / "traces").glob("ep_*.npz")
+    assert np.load(trace)["force"].shape == (10 * 50, 3)    # 1 s = 10 policy steps = 5 chunks of 2
+    for extra, words in ((("--execute-points", "1"), "[To, Ta] = [2, 8]"), (("--execute-points", "9"), "[2, 8]"),
+                         (("--ensemble", "0.01", "--blend", "1"), "not combined with blend_points"),
+                         (("--blend", "8"), "blend_points must be an int in [0, 7]")):
+        bad = _eval(pol["admitdiff"], root / "res_bad_opts", "--trials", "1", *extra)
+        assert bad.returncode == 2 and words in bad.stderr, (extra, bad.stderr[-2000:])
+        assert "Traceback" not in bad.stderr

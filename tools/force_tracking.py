@@ -22,7 +22,8 @@ world seeds (a demonstration seed replayed in the evaluation env with ``seed_nex
   chunks each with fresh noise: the std over samples of the executed p_d (mm) and F_d (N) per axis, and the
   mean's distance to the demonstration's labels; a wide spread makes consecutive chunks disagree.
 
-``--blend n`` runs the policies with ``ChunkPolicy(blend_points=n)`` (the cross-fade of issue 23's candidates).
+``--blend n`` runs the policies with ``ChunkPolicy(blend_points=n)`` (the cross-fade of issue 23's candidates),
+``--ensemble m`` with ACT's temporal ensembling, ``--execute-points n`` with the first n points of each chunk.
 
 Small by design (a few seeds, one worker): it is a measurement, not the evaluation.
 """
@@ -91,14 +92,14 @@ def demo_metrics(d: dict, task: str, ta: int) -> dict:
 
 
 # ---- the policy on the same seeds ------------------------------------------------------------------------
-def policy_episode(task: str, policy, seed: int, mode: str, sample_seed: int = 0, blend_points: int = 0) -> dict:
+def policy_episode(task: str, policy, seed: int, mode: str, sample_seed: int = 0, **chunk_options) -> dict:
     """One episode of ``policy`` in the evaluation env on world ``seed`` (a demonstration's)."""
     from admitdiff.envs import make_env
     from admitdiff.evaluation.policy_module import ChunkPolicy
 
     ta = policy.config.action_horizon
     env = make_env(task, mode=mode, action_horizon=ta, low_dim=True)
-    module = ChunkPolicy(policy=policy, seed=sample_seed, blend_points=blend_points)
+    module = ChunkPolicy(policy=policy, seed=sample_seed, **chunk_options)
     env.base_env.seed_next_episode(seed)
     max_chunks = math.ceil(env.base_env.max_steps / ta) + 1
     roll = env.rollout(max_chunks, module, break_when_any_done=True, auto_reset=True)
@@ -267,6 +268,9 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--windows", type=int, default=4)
     ap.add_argument("--blend", type=int, default=0, help="ChunkPolicy(blend_points=...) for every export")
+    ap.add_argument("--ensemble", type=float, default=None, help="ChunkPolicy(ensemble=...): ACT's temporal ensembling")
+    ap.add_argument("--execute-points", type=int, default=None,
+                    help="execute the first N points of every chunk (eval --execute-points)")
     ap.add_argument("--plot", type=Path, help="PNG: F and F_d over time, demonstrator and policies, first seed")
     args = ap.parse_args(argv)
     from admitdiff.training.export import load_policy
@@ -276,12 +280,16 @@ def main(argv=None) -> int:
     demos = {s: demo_episode(args.task, s) for s in args.seeds}
     from admitdiff.evaluation.rollout import _git_commit
 
-    out = {"commit": _git_commit(), "task": args.task, "seeds": args.seeds, "mode": args.mode, "blend_points": args.blend, "demonstrator": {}, "policies": {}}
+    out = {"commit": _git_commit(), "task": args.task, "seeds": args.seeds, "mode": args.mode, "blend_points": args.blend,
+           "ensemble": args.ensemble, "execute_points": args.execute_points, "demonstrator": {}, "policies": {}}
     ta0, first = None, {}
     for name, path in exports.items():
         policy = load_policy(path)
+        if args.execute_points is not None:
+            policy.config.action_horizon = args.execute_points   # as admitdiff eval --execute-points
         ta = ta0 = policy.config.action_horizon
-        pols = {s: policy_episode(args.task, policy, s, args.mode, blend_points=args.blend) for s in args.seeds}
+        pols = {s: policy_episode(args.task, policy, s, args.mode, blend_points=args.blend, ensemble=args.ensemble)
+                for s in args.seeds}
         first[name] = pols[args.seeds[0]]
         out["policies"][name] = {
             "export": str(path), "action_horizon": ta, "obs_horizon": policy.config.obs_horizon,

@@ -4,10 +4,14 @@ It reads the observation stacks ``ChunkExecution`` writes ((..., Ta, ...) per ke
 chunk, or Ta copies of the reset observation), takes the last To steps as the window, predicts one chunk
 for every env of the batch in ONE forward pass and writes the Ta points the policy's config executes.
 
-Option (issue 23, off by default: the paper executes each chunk as predicted): ``blend_points = n`` cross-fades
+Options (issue 23, off by default: the paper executes each chunk as predicted): ``blend_points = n`` cross-fades
 the first n points of each new chunk from the previous chunk's prediction for the same times (its predicted
 points after the executed ones), so two chunks that disagree by d hand over in n + 1 steps of d / (n + 1)
-instead of one step of d.
+instead of one step of d. ``ensemble = m`` is ACT's temporal ensembling (Zhao et al. 2023, Sec. IV): every
+executed point is the weighted mean of the predictions of every kept chunk that covers its time, the k-th
+oldest weighted exp(-m k); with a short execution horizon (``admitdiff eval --execute-points``) each point
+averages many independent samples, so the spread of the sampler shrinks by up to the square root of their
+number.
 """
 
 from __future__ import annotations
@@ -40,6 +44,11 @@ class ChunkPolicy(TensorDictModuleBase):
             component, rotation6d included: the executor orthonormalizes it). 0 (default) executes every
             chunk as predicted. At most Tp - To + 1 - Ta (the overlap). A fresh episode (``chunk_valid`` all
             False, the reset's output) starts without blending.
+        ensemble (float, optional): m >= 0 turns on temporal ensembling (ACT): the chunk's points To - 1 ..
+            Tp - 1 are kept for the steps they predict, and each executed point is sum_k w_k a_k / sum_k w_k over
+            the kept predictions of its step, oldest first, w_k = exp(-m k) (ACT's m = 0.01: nearly the plain
+            mean). A fresh episode starts from its own first chunk. None (default): off. Not with
+            ``blend_points``.
 
     Writes ``action`` (..., Ta, 28) float64, the executed points of the predicted chunk
     (``AdmitDiffPolicy.executed_points``: indices To - 1 .. To - 2 + Ta), and ``policy_latency_s`` (..., 1).
@@ -55,9 +64,17 @@ class ChunkPolicy(TensorDictModuleBase):
         torch.Size([8, 28])
     """
 
-    def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None, blend_points: int = 0):
+    def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None, blend_points: int = 0,
+                 ensemble: float | None = None):
         super().__init__()
         c = policy.config
+        if ensemble is not None and (not float(ensemble) >= 0 or blend_points):
+            raise ValueError(f"ensemble must be a number >= 0 (or None) and not combined with blend_points, got "
+                             f"ensemble={ensemble!r}, blend_points={blend_points!r}")
+        self.ensemble = None if ensemble is None else float(ensemble)
+        self._hist: torch.Tensor | None = None    # (B, K, H, 28) kept predictions (ensemble), oldest first
+        self._age: list[int] = []                 # (K,) steps since each was predicted
+        self._kept: torch.Tensor | None = None    # (B, K) bool: the prediction belongs to the row's episode
         if c.action_horizon < c.obs_horizon:
             raise ValueError(f"chunk execution needs action_horizon >= obs_horizon, got {c.action_horizon} < "
                              f"{c.obs_horizon}")
@@ -92,6 +109,8 @@ class ChunkPolicy(TensorDictModuleBase):
         action = self.policy.executed_points(chunk).to(torch.float64).cpu()          # (B, Ta, 28)
         if self.blend_points:
             action = self._blend(action, chunk.to(torch.float64).cpu(), self._fresh(td, batched))
+        elif self.ensemble is not None:
+            action = self._ensemble(chunk.to(torch.float64).cpu(), self._fresh(td, batched))
         lat = torch.full((action.shape[0], 1), latency, dtype=torch.float64)
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])
@@ -130,4 +149,26 @@ class ChunkPolicy(TensorDictModuleBase):
             keep = (~fresh)[:, None, None]
             out[:, :n] = torch.where(keep, mixed, action[:, :n])
         self._tail = chunk[:, start:].clone()
+        return out
+
+    def _ensemble(self, chunk: torch.Tensor, fresh: torch.Tensor) -> torch.Tensor:
+        """The Ta executed points as ACT's weighted mean over every kept prediction of their steps."""
+        pts = chunk[:, self.obs_horizon - 1:]                    # (B, H, 28): steps 0 .. H-1 from now
+        n_rows, horizon = pts.shape[0], pts.shape[1]
+        if self._hist is None or self._hist.shape[0] != n_rows:
+            self._hist, self._age = pts.new_zeros(n_rows, 0, horizon, pts.shape[-1]), []
+            self._kept = torch.zeros(n_rows, 0, dtype=torch.bool)
+        # last call's predictions are Ta steps older now; drop those with no point left at or after this step
+        age = [a + self.action_horizon for a in self._age]
+        keep = [i for i, a in enumerate(age) if a < horizon]
+        self._hist = torch.cat([self._hist[:, keep], pts[:, None]], dim=1)          # (B, K, H, 28)
+        self._age = [age[i] for i in keep] + [0]
+        self._kept = torch.cat([self._kept[:, keep] & ~fresh[:, None], torch.ones_like(fresh)[:, None]], dim=1)
+        out = torch.empty(n_rows, self.action_horizon, pts.shape[-1], dtype=torch.float64)
+        for j in range(self.action_horizon):
+            cover = [k for k, a in enumerate(self._age) if a + j < horizon]            # oldest first
+            vals = torch.stack([self._hist[:, k, self._age[k] + j] for k in cover], dim=1)   # (B, k, 28)
+            w = torch.exp(-self.ensemble * torch.arange(len(cover), dtype=torch.float64))    # (k,)
+            w = w[None] * self._kept[:, cover].to(torch.float64)                            # (B, k)
+            out[:, j] = (w[..., None] * vals).sum(1) / w.sum(1, keepdim=True)
         return out

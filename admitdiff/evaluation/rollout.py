@@ -281,15 +281,16 @@ def progress_index(task: str | None) -> int | None:
 def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, seed: int = 0,
                  cameras: tuple[str, ...] = (), image_size: int = 96, num_steps: int | None = None,
                  progress: str | None = None, max_seconds: float | None = None, backend: str = "local",
-                 address: str | None = None, report: dict | None = None, split: str = "dev"
-                 ) -> list[list[TensorDictBase]]:
+                 address: str | None = None, report: dict | None = None, split: str = "dev",
+                 chunk_options: dict | None = None) -> list[list[TensorDictBase]]:
     """``trials`` episodes of an in-memory ``AdmitDiffPolicy`` on ``task`` through the chunk env, on the world
     seeds ``evaluation_seeds(seed, trials, split)`` (dealt to the workers by ``shares``), each episode its list of
     chunk steps, in seed order. ``backend``: ``"local"`` (a collector over a ``ParallelEnv`` of ``workers`` envs,
     the policy batched over them) or ``"ray"`` (TorchRL's ``RayCollector``, one env and policy copy per Ray worker,
     ``evaluation.ray_backend``; ``address``: a running cluster, None starts a local one). Either gives an
     episode the same seed and the same sampler noise (``ChunkPolicy``). ``report``: filled with what the backend
-    observed (``workers_lost``, ``episodes_rerun``). ``progress``: a progress-bar label, or None for no bar."""
+    observed (``workers_lost``, ``episodes_rerun``). ``progress``: a progress-bar label, or None for no bar.
+    ``chunk_options``: ``ChunkPolicy``'s execution options (``blend_points``, ``ensemble``; issue 23)."""
     from torchrl.envs import ParallelEnv, SerialEnv
 
     ta = policy.config.action_horizon
@@ -301,7 +302,7 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
     if backend == "ray":
         from admitdiff.evaluation.ray_backend import collect_on_ray
 
-        module = functools.partial(ChunkPolicy, policy=policy, seed=seed, num_steps=num_steps)
+        module = functools.partial(ChunkPolicy, policy=policy, seed=seed, num_steps=num_steps, **(chunk_options or {}))
         info = collect_on_ray(factory, module, episodes, workers, address, max_chunks, progress)
         if report is not None:
             report.update(info)
@@ -314,7 +315,7 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
     env = ParallelEnv(len(fns), fns, mp_start_method="spawn" if cameras else None) if len(fns) > 1 \
         else SerialEnv(1, fns)
     env.set_seed(EPISODE_SEED_MIN + 1000 * seed)    # the extra episodes after an env's share
-    _collect(env, ChunkPolicy(policy=policy, seed=seed, num_steps=num_steps), episodes, max_chunks,
+    _collect(env, ChunkPolicy(policy=policy, seed=seed, num_steps=num_steps, **(chunk_options or {})), episodes, max_chunks,
              progress or "", progress is not None)
     return episodes.episodes()
 
@@ -322,12 +323,16 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
 def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials: int = 20, workers: int = 1,
              video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
              num_steps: int | None = None, max_seconds: float | None = None, backend: str = "local",
-             address: str | None = None, split: str = "dev", dp_inference: str | None = None) -> dict:
+             address: str | None = None, split: str = "dev", dp_inference: str | None = None,
+             execute_points: int | None = None, blend_points: int = 0, ensemble: float | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
     ``max_seconds``: the episodes' time limit (s; default the task's ``episode_seconds``). ``backend``,
     ``address``: see :func:`run_episodes`; ``split``: the evaluation seeds' set (:func:`evaluation_seeds`).
     ``num_steps`` / ``dp_inference``: sample a DDPM policy (DP) with that many steps / ``"ancestral"`` or
-    ``"ddim"`` instead of its export's setting (the same network, another sampler)."""
+    ``"ddim"`` instead of its export's setting (the same network, another sampler). Execution options of issue
+    23 (off by default, the paper's execution): ``execute_points`` executes only the first n points of every
+    chunk (To <= n <= the export's Ta) before predicting the next; ``blend_points`` / ``ensemble``: ``ChunkPolicy``'s
+    cross-fade of the overlap / ACT's temporal ensembling."""
     if task not in keys.ALL_TASKS:
         raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
     if trials < 1 or workers < 1:
@@ -342,6 +347,17 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         if policy.config.sampler != "ddpm":
             raise UserError(f"--dp-inference: {policy_dir} samples with {policy.config.sampler!r}, not DDPM")
         policy.config.ddpm = dataclasses.replace(policy.config.ddpm, inference=dp_inference)
+    if execute_points is not None:
+        c = policy.config
+        if not c.obs_horizon <= execute_points <= c.action_horizon:
+            raise UserError(f"--execute-points must lie in [To, Ta] = [{c.obs_horizon}, {c.action_horizon}] for "
+                            f"{policy_dir}, got {execute_points}")
+        c.action_horizon = int(execute_points)   # the one place Ta is read from (env, ChunkPolicy, metrics)
+    chunk_options = {"blend_points": int(blend_points), "ensemble": ensemble}
+    try:
+        ChunkPolicy(policy=policy, **chunk_options)
+    except ValueError as e:
+        raise UserError(f"eval: {e}") from None
     ta = policy.config.action_horizon
     method = method_label(export_cfg, mode)
     run = Path(out) if out else Path("results") / f"{keys.task_slug(task)}_{method}"
@@ -350,7 +366,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     t0 = time.perf_counter()
     report: dict = {}
     episodes = run_episodes(task, policy, mode, trials, workers, seed, env_cams, image_size, num_steps,
-                            f"eval {task}/{method}" if progress else None, max_seconds, backend, address, report, split)
+                            f"eval {task}/{method}" if progress else None, max_seconds, backend, address, report, split,
+                            chunk_options)
     wall = time.perf_counter() - t0
     n_envs = min(workers, trials)
 
@@ -373,6 +390,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         "commit": _git_commit(),
         "episode_seconds": probe_seconds(task) if max_seconds is None else max_seconds,
         "wall_s": round(wall, 1), "action_horizon": ta, "backend": backend, **report,
+        "execution": {"execute_points": ta, "export_action_horizon": export_cfg.get("policy_config", {}).get("action_horizon"), **chunk_options},
         "sampler": {"kind": policy.config.sampler, "num_steps": num_steps,
                     "ddpm": dataclasses.asdict(policy.config.ddpm)},
         "policy_batch": n_envs if backend == "local" else 1,
