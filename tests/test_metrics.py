@@ -153,3 +153,20 @@ def test_handover_steps_and_limit_hits():
                          dt=DT, points=pts, chunk_len=4, force_limited=counts[:, 2])
     assert em.handover_pd_m == pytest.approx(math.sqrt(26) * 1e-3) and em.inside_fd_n == 0.0
     assert em.force_limit_hits == 7
+
+
+def test_steady_motion_leaves_out_the_start_the_stop_and_the_rest():
+    """The drawer's opening per 0.1 s step: at rest, a slow start (1 mm), a pull at 5 mm per step, a creep
+    against the stop (0.2 mm) and rest: the steady motion is the 5 mm steps alone (half the median advance of
+    the advancing steps, 5 mm, is 2.5 mm), per substep."""
+    from admitdiff.evaluation.rollout import moving_mask, progress_index
+
+    steps = np.array([0.0] * 3 + [0.001] * 2 + [0.005] * 10 + [0.0002] * 2 + [0.0] * 3)
+    obj = np.zeros((len(steps) + 1, 3))
+    obj[:, progress_index("drawer")] = np.concatenate([[0.0], np.cumsum(steps)])
+    m = moving_mask("drawer", obj)
+    assert m.shape == (len(steps) * 50,)
+    np.testing.assert_array_equal(m.reshape(-1, 50).all(1), steps == 0.005)
+    np.testing.assert_array_equal(m.reshape(-1, 50).any(1), steps == 0.005)
+    assert moving_mask("wipe", obj) is None
+    assert not moving_mask("drawer", np.zeros((5, 3))).any()   # never moved

@@ -237,17 +237,24 @@ def episode_outcome(task: str | None, success: bool, terminated: bool) -> str:
 
 
 def moving_mask(task: str | None, object_state: np.ndarray, substeps: int = keys.SUBSTEPS) -> np.ndarray | None:
-    """(steps * substeps,) bool: the 10 Hz steps in which the task's progress coordinate increased
-    (``object_state`` (steps + 1, D): the reset observation, then after every step), per substep; None
-    for a task without one (the steady pull is then every post-transient contact sample)."""
+    """(steps * substeps,) bool: the 10 Hz steps of the STEADY motion of the task's progress coordinate
+    (``object_state`` (steps + 1, D): the reset observation, then after every step), per substep: the steps in
+    which it advanced by more than ``PROGRESS_EPS`` and by at least ``STEADY_RATE_FRACTION`` of the median
+    advance of those steps (so the drawer creeping against its stop, or the first push while it starts, is not
+    the steady pull); None for a task without one (the steady pull is then every post-transient contact
+    sample)."""
     index = progress_index(task)
     if index is None:
         return None
-    prog = np.asarray(object_state, np.float64)[:, index]
-    return np.repeat(np.diff(prog) > PROGRESS_EPS, substeps)
+    step = np.diff(np.asarray(object_state, np.float64)[:, index])
+    moving = step > PROGRESS_EPS
+    if moving.any():
+        moving &= step >= STEADY_RATE_FRACTION * np.median(step[moving])
+    return np.repeat(moving, substeps)
 
 
 PROGRESS_EPS = 1e-5   # per 0.1 s step, in the coordinate's unit (m, rad): above the physics' creep at rest
+STEADY_RATE_FRACTION = 0.5   # of the median advance per step: slower steps are a start or a stop, not steady
 
 
 def task_progress(task: str | None, object_state: np.ndarray) -> float:
