@@ -302,3 +302,25 @@ def test_evaluation_counts():
     assert make_policy(sampler="teacher", edm=EDMConfig(num_steps=100)).num_network_evaluations() == 199
     assert make_policy(sampler="student").num_network_evaluations() == 1
     assert make_policy(method="dp", ddpm=DDPMConfig()).num_network_evaluations() == 100
+
+
+def test_nearest_upsampling_has_no_checkerboard_on_a_constant_input():
+    """A constant feature map through the U-Net's up-sampling: Diffusion Policy's ConvTranspose1d(4, stride 2,
+    padding 1) alternates between c (w1 + w3) and c (w0 + w2) in the interior (the checkerboard of Odena et
+    al. 2016, here a period-2 zigzag along the chunk); nearest repeat + Conv1d(3) gives c (w0 + w1 + w2)."""
+    from admitdiff.models.unet1d import _upsample
+
+    torch.manual_seed(0)
+    x = torch.full((1, 1, 8), 2.0)
+    for kind in ("transpose", "nearest"):
+        up = _upsample(1, kind)
+        with torch.no_grad():
+            y = up(x)[0, 0, 2:-2]                                  # (12,) interior of the (16,) output
+        conv = up if kind == "transpose" else up[1]
+        w, b = conv.weight.detach().flatten(), conv.bias.detach()
+        if kind == "transpose":
+            torch.testing.assert_close(y[0::2], (2.0 * (w[1] + w[3]) + b).expand(6))
+            torch.testing.assert_close(y[1::2], (2.0 * (w[0] + w[2]) + b).expand(6))
+            assert float((y[0] - y[1]).abs()) > 1e-3               # random weights: a zigzag
+        else:
+            torch.testing.assert_close(y, (2.0 * w.sum() + b).expand(12))

@@ -190,12 +190,19 @@ def sampler_spread(policy, demo: dict, task: str, n_windows: int, n_samples: int
         return {"n_windows": 0}
     chosen = steps[np.linspace(0, len(steps) - 1, n_windows).round().astype(int)]
     gen = torch.Generator().manual_seed(0)
-    std_p, std_f, bias_p, bias_f = [], [], [], []
+    std_p, std_f, bias_p, bias_f, nyq, nyq_lab = [], [], [], [], [], []
     for t in chosen:
         win = {k: torch.as_tensor(s[k][t - to + 1:t + 1], dtype=torch.float64)[None].repeat(n_samples, 1, 1)
                for k in policy.config.obs_spec()}
-        pts = policy.executed_points(policy.predict_chunk(win, gen, num_steps)).double().numpy()  # (S, Ta, 28)
+        chunk = policy.predict_chunk(win, gen, num_steps).double().numpy()                        # (S, Tp, 28)
+        pts = chunk[:, to - 1:to - 1 + ta]                                                         # (S, Ta, 28)
         lab = s[keys.ACTION][t:t + ta]
+        # zigzag of the predicted p_d along the chunk (its points from the current step): mean |second
+        # difference| / 4 (mm), the amplitude A of a period-2 +-A alternation, zero for a constant-velocity motion;
+        # the demonstration's labels over the same steps as the reference
+        fut, lab_fut = chunk[:, to - 1:, keys.ACTION_POS], s[keys.ACTION][t:t + chunk.shape[1] - to + 1, keys.ACTION_POS]
+        nyq.append(np.abs(np.diff(fut, 2, axis=1)).mean((0, 1)) / 4 * 1e3)
+        nyq_lab.append(np.abs(np.diff(lab_fut, 2, axis=0)).mean(0) / 4 * 1e3)
         std_p.append(pts[..., keys.ACTION_POS].std(0).mean(0) * 1e3)
         std_f.append(pts[..., keys.ACTION_FORCE].std(0).mean(0))
         bias_p.append(np.abs(pts[..., keys.ACTION_POS].mean(0) - lab[:, keys.ACTION_POS]).mean(0) * 1e3)
@@ -203,7 +210,8 @@ def sampler_spread(policy, demo: dict, task: str, n_windows: int, n_samples: int
     return {"n_windows": int(len(chosen)), "n_samples": n_samples, "sampler": policy.config.sampler,
             "network_evaluations": policy.num_network_evaluations(num_steps),
             "pd_std_mm": np.mean(std_p, 0), "fd_std_n": np.mean(std_f, 0),
-            "pd_mean_minus_label_mm": np.mean(bias_p, 0), "fd_mean_minus_label_n": np.mean(bias_f, 0)}
+            "pd_mean_minus_label_mm": np.mean(bias_p, 0), "fd_mean_minus_label_n": np.mean(bias_f, 0),
+            "pd_zigzag_mm": np.mean(nyq, 0), "label_pd_zigzag_mm": np.mean(nyq_lab, 0)}
 
 
 def plot_tracking(path: Path, demo: dict, pols: dict[str, dict], ta: int) -> None:

@@ -105,6 +105,10 @@ class UNetConfig:
     fusion: Literal["sum", "concat"] = "sum"
     multi_head: bool = True             # one 4-conv head per action group (pose, fingers, force)
     full_res_skip: bool = True          # feed the first level's features back at full length (see unet1d)
+    # how the up path doubles the length: "transpose" = Diffusion Policy's ConvTranspose1d(4, stride 2), which
+    # can leave a period-2 (checkerboard) pattern in the output (Odena et al. 2016); "nearest" = nearest-neighbour
+    # repeat then Conv1d(3), which cannot (issue 23: the drawer chunks' zigzag)
+    upsample: Literal["transpose", "nearest"] = "transpose"
 
     def __post_init__(self) -> None:
         self.down_dims = tuple(self.down_dims)
@@ -122,6 +126,7 @@ class UNetConfig:
         if self.time_embed_dim % 2:
             raise ValueError(f"unet.time_embed_dim must be even (sin|cos), got {self.time_embed_dim}")
         _check_choice("unet.fusion", self.fusion, ("sum", "concat"))
+        _check_choice("unet.upsample", self.upsample, ("transpose", "nearest"))
 
 
 @dataclass

@@ -44,6 +44,14 @@ def _time_mlp(dim: int) -> nn.Sequential:
     return nn.Sequential(SinusoidalPosEmb(dim), nn.Linear(dim, 4 * dim), nn.Mish(), nn.Linear(4 * dim, dim))
 
 
+def _upsample(channels: int, kind: str) -> nn.Module:
+    """Double the length (B, C, T) -> (B, C, 2T): Diffusion Policy's transposed conv, or a nearest-neighbour
+    repeat and a 3-tap conv (no period-2 pattern by construction; ``UNetConfig.upsample``)."""
+    if kind == "nearest":
+        return nn.Sequential(nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv1d(channels, channels, 3, padding=1))
+    return nn.ConvTranspose1d(channels, channels, 4, stride=2, padding=1)
+
+
 class ConditionalResidualBlock1D(nn.Module):
     """Two Conv1dBlocks with FiLM in between and a residual (1x1 conv when channels change)."""
 
@@ -104,7 +112,7 @@ class ConditionalUnet1D(nn.Module):
             self.up.append(nn.ModuleList([
                 ConditionalResidualBlock1D(cout * 2, cin, cond_dim, k, g),
                 ConditionalResidualBlock1D(cin, cin, cond_dim, k, g),
-                nn.ConvTranspose1d(cin, cin, 4, stride=2, padding=1),
+                _upsample(cin, config.upsample),
             ]))
             up_channels.append(cin)
         start = dims[1]
