@@ -29,7 +29,8 @@ def test_every_committed_table_agrees_with_its_per_episode_files():
     assert res.returncode == 0 and "all agree" in res.stdout, res.stdout + res.stderr
 
 
-def _cell(root, method, means, peaks, successes, hits, seeds=(1001, 1003, 1005, 1007), split="test"):
+def _cell(root, method, means, peaks, successes, hits, seeds=(1001, 1003, 1005, 1007), split="test", name=None,
+          **meta):
     rows = []
     for i, seed in enumerate(seeds):
         ok = i < successes
@@ -38,9 +39,10 @@ def _cell(root, method, means, peaks, successes, hits, seeds=(1001, 1003, 1005, 
                          latency_ms_p50=1.0, steady_rmse_n=0.5, steady_fraction=0.3, chatter_n2=0.1,
                          force_limit_hits=hits[i], handover_pd_m=0.002, inside_pd_m=0.001, handover_fd_n=0.1,
                          inside_fd_n=0.1, task_progress=0.1, outcome="success" if ok else "time-out"))
-    write_episodes_csv(root / f"drawer_{method}" / "episodes.csv", rows)
-    atomic_write_json(root / f"drawer_{method}" / "meta.json",
-                      {"task": "drawer", "method": method, "trials": len(seeds), "seed": 0, "split": split})
+    name = name or f"drawer_{method}"
+    write_episodes_csv(root / name / "episodes.csv", rows)
+    atomic_write_json(root / name / "meta.json",
+                      {"task": "drawer", "method": method, "trials": len(seeds), "seed": 0, "split": split, **meta})
 
 
 @pytest.fixture
@@ -123,3 +125,24 @@ def test_publish_copies_only_the_per_episode_files(tmp_path):
     assert [p.name for p in out] == ["drawer_admitdiff"]
     assert sorted(f.name for f in out[0].iterdir()) == ["episodes.csv", "meta.json"]
     assert (out[0] / "episodes.csv").read_bytes() == (runs / "drawer_admitdiff" / "episodes.csv").read_bytes()
+
+
+def test_cells_block_is_one_row_per_cell_of_an_ablation(tmp_path):
+    """One export under two execution settings: both rows, each with what ran (meta.json) and its figures."""
+    src = tmp_path / "results" / "ablation"
+    _cell(src, "admitdiff", [4.0, 6.0, 8.0, 10.0], [10.0, 20.0, 30.0, 100.0], 3, [0, 5, 0, 3], name="plain",
+          mode="admittance", execution={"execute_points": 8, "ensemble": None, "blend_points": 0})
+    _cell(src, "admitdiff", [4.0] * 4, [10.0] * 4, 4, [0] * 4, name="ensembled", mode="admittance",
+          execution={"execute_points": 3, "ensemble": 0.01, "blend_points": 0})
+    md = tmp_path / "r.md"
+    md.write_text(published.block(tmp_path, "results/ablation", 4, kind="cells") + "\n")
+    text = md.read_text()
+    assert text.startswith("<!-- admitdiff:cells results/ablation level=4 -->")
+    rows = [line for line in text.splitlines() if line.startswith("| ensembled") or line.startswith("| plain")]
+    assert rows[0] == ("| ensembled | AdmitDiff (ours), admittance | 3 / 0.01 / off | 100% [51, 100] (n=4) | 0.50 | "
+                       "1.00 | 0.10 | 0/4, 0 | 4.0 ± 0.0 (peak 10.0) | success 4 |")
+    assert rows[1] == ("| plain | AdmitDiff (ours), admittance | 8 / off / off | 75% [30, 95] (n=4) | 0.50 | 1.00 | "
+                       "0.10 | 2/4, 2 | 7.0 ± 2.6 (peak 25.0) | success 3, time-out 1 |")
+    assert published.check(md) == []
+    md.write_text(text.replace("| 3 / 0.01 / off |", "| 3 / 0.02 / off |"))
+    assert len(published.check(md)) == 1

@@ -7,6 +7,8 @@ A results file (``docs/results*.md``) holds each generated table set between two
     ... report.tables_markdown of the cells in docs/results/demo_drawer (headings at level 3) ...
     <!-- admitdiff:end -->
 
+(``admitdiff:cells``: ``report.cells_table`` instead, one row per cell folder: an ablation of one export.)
+
 The path is relative to the Markdown file's folder; ``results/<name>/<cell>/`` holds each cell's
 ``episodes.csv`` and ``meta.json`` (commit, preset, seeds, split, timings), copied there by
 :func:`publish` from a study's results folder. :func:`check` regenerates every block and names each one that
@@ -22,10 +24,11 @@ from pathlib import Path
 from admitdiff.data.store import atomic_write_bytes
 
 CELL_FILES = ("episodes.csv", "meta.json")
-BEGIN = "<!-- admitdiff:tables {src} level={level} -->"
+KINDS = ("tables", "cells")   # report.tables_markdown (a study's tables) | report.cells_table (one row per cell)
+BEGIN = "<!-- admitdiff:{kind} {src} level={level} -->"
 END = "<!-- admitdiff:end -->"
-_BLOCK = re.compile(r"<!-- admitdiff:tables (?P<src>\S+) level=(?P<level>\d) -->\n(?P<body>.*?)<!-- admitdiff:end -->",
-                    re.S)
+_BLOCK = re.compile(r"<!-- admitdiff:(?P<kind>tables|cells) (?P<src>\S+) level=(?P<level>\d) -->\n(?P<body>.*?)"
+                    r"<!-- admitdiff:end -->", re.S)
 
 
 def publish(results_root: str | Path, dest: str | Path) -> list[Path]:
@@ -47,20 +50,23 @@ def _shift_headings(text: str, level: int) -> str:
     return re.sub(r"(?m)^## ", "#" * level + " ", text)
 
 
-def generate(md_dir: str | Path, src: str, level: int = 3) -> str:
-    """The block's body: :func:`report.tables_markdown` of the cells in ``md_dir/src``, headings at ``level``,
-    paths written as ``src`` (so the text does not depend on where the repository lies)."""
-    from admitdiff.evaluation.report import find_runs, tables_markdown
+def generate(md_dir: str | Path, src: str, level: int = 3, kind: str = "tables") -> str:
+    """The block's body: :func:`report.tables_markdown` (``kind="tables"``) or :func:`report.cells_table`
+    (``"cells"``) of the cells in ``md_dir/src``, headings at ``level``, paths written as ``src`` (so the text
+    does not depend on where the repository lies)."""
+    from admitdiff.evaluation.report import cells_table, find_runs, tables_markdown
 
+    if kind not in KINDS:
+        raise ValueError(f"unknown block kind {kind!r}; choices are {list(KINDS)}")
     root = Path(md_dir) / src
     runs, problems = find_runs([root])
-    text = tables_markdown(runs, problems).replace(str(root), src)
+    text = (tables_markdown if kind == "tables" else cells_table)(runs, problems).replace(str(root), src)
     return _shift_headings(text, level).rstrip("\n") + "\n"
 
 
-def block(md_dir: str | Path, src: str, level: int = 3) -> str:
+def block(md_dir: str | Path, src: str, level: int = 3, kind: str = "tables") -> str:
     """A whole generated block, markers included."""
-    return BEGIN.format(src=src, level=level) + "\n" + generate(md_dir, src, level) + END
+    return BEGIN.format(kind=kind, src=src, level=level) + "\n" + generate(md_dir, src, level, kind) + END
 
 
 def check(md_path: str | Path) -> list[str]:
@@ -74,7 +80,7 @@ def check(md_path: str | Path) -> list[str]:
         if not (md_path.parent / src).is_dir():
             bad.append(f"{md_path}: block from {src}: the folder {md_path.parent / src} is missing")
             continue
-        want = generate(md_path.parent, src, level)
+        want = generate(md_path.parent, src, level, m["kind"])
         if m["body"] != want:
             got_l, want_l = m["body"].splitlines(), want.splitlines()
             i = next((i for i, (a, b) in enumerate(zip(got_l, want_l)) if a != b), min(len(got_l), len(want_l)))
@@ -95,7 +101,7 @@ def regenerate(md_path: str | Path) -> int:
     md_path = Path(md_path)
     text = md_path.read_text()
     n = len(list(_BLOCK.finditer(text)))
-    new = _BLOCK.sub(lambda m: block(md_path.parent, m["src"], int(m["level"])), text)
+    new = _BLOCK.sub(lambda m: block(md_path.parent, m["src"], int(m["level"]), m["kind"]), text)
     atomic_write_bytes(md_path, new.encode())
     return n
 

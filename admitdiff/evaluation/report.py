@@ -316,6 +316,31 @@ def find_runs(run_dirs: list[str | Path]) -> tuple[list[RunResults], list[str]]:
     return runs, problems
 
 
+def cells_table(runs: list[RunResults], problems: list[str]) -> str:
+    """One row per results folder, whatever its task and method (an ablation: one export under several
+    execution settings): its name, what ran (method, mode, the execution options of its meta.json), success
+    with the Wilson interval, force tracking and chatter, the force limit, contact force and outcomes; then
+    the seeds line and the problems met."""
+    lines = ["| Cell | Method, mode | Execution (points per chunk / ensemble / blend) | Success | RMSE steady pull "
+             "(N) | RMSE contact (N) | Chatter > 5 Hz (N^2) | Force limit: episodes, substeps per episode | "
+             "Contact force (N) | Outcomes |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(runs, key=lambda r: r.root.name):
+        s, ex = r.summary(), r.meta.get("execution") or {}
+        run = (f"{ex.get('execute_points', r.meta.get('action_horizon', '?'))} / {ex.get('ensemble') or 'off'} / "
+               f"{ex.get('blend_points') or 'off'}")
+        outcomes = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items())
+        lines.append(f"| {r.root.name} | {METHOD_LABELS.get(r.method, r.method)}, {r.meta.get('mode', '?')} | {run} | "
+                     f"{_fmt_rate(s)} | {_num(s['steady_rmse_n'], '.2f')} | {_num(s['tracking_rmse_n'], '.2f')} | "
+                     f"{_num(s['chatter_n2'], '.2f')} | {_limited(s)}, {_num(s['force_limit_hits'], '.0f')} | "
+                     f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_mean_std_n'], '.1f')} (peak "
+                     f"{_num(s['force_peak_median_n'], '.1f')}) | {outcomes} |")
+    md = ["\n".join(lines), "", seeds_line(runs, seed_problems(runs)), ""]
+    probs = problems + seed_problems(runs)
+    if probs:
+        md += ["Missing or partial results:", ""] + [f"- {p}" for p in probs] + [""]
+    return "\n".join(md)
+
+
 def tables_markdown(runs: list[RunResults], problems: list[str]) -> str:
     """Every table and figure of a report that comes from the cells' ``episodes.csv`` and ``meta.json`` alone
     (no traces, no paths of this machine): the seeds line, success, contact force, force tracking, outcomes,
