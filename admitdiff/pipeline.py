@@ -60,6 +60,14 @@ class Preset:
     # --dp-inference ancestral --num-steps 100` (docs/results.md compares them on one task)
     dp_inference: str = "ddim"
     dp_num_steps: int = 16
+    # how every method's chunks are executed (issue 23; the same for all methods, so the tables compare
+    # policies, not execution): the first ``execute_points`` points of each chunk (None: all Ta), and ACT's
+    # temporal ensembling with decay ``ensemble`` (None: off). Both None is the paper's execution (the `full`
+    # preset). The CPU presets execute 3 points and ensemble (m = 0.01, ACT's): on the drawer, three AdmitDiff
+    # students (the long budget's, and two of the demo budget) went from 20, 9, 13 to 20, 19, 17 successes of
+    # 20 with 3-5x less chatter (docs/results.md, issue 23)
+    execute_points: int | None = 3
+    ensemble: float | None = 0.01
     workers: int = 2                 # collection and evaluation processes
     steps: dict[str, int] = field(default_factory=lambda: {"admitdiff_teacher": 3000, "admitdiff_student": 1500,
                                                            "dp": 3000, "cp_teacher": 3000, "cp_student": 1500})
@@ -82,6 +90,10 @@ class Preset:
             raise ValueError(f"Preset.logger must be wandb, csv or tensorboard, got {self.logger!r}")
         if self.episodes < 1 or self.trials < 1 or self.test_trials < 1 or self.workers < 1:
             raise ValueError("Preset.episodes, trials, test_trials and workers must be >= 1")
+        if (self.execute_points is not None and self.execute_points < 1) or \
+                (self.ensemble is not None and not self.ensemble >= 0):
+            raise ValueError(f"Preset.execute_points must be >= 1 and ensemble >= 0 (or None), got "
+                             f"{self.execute_points!r}, {self.ensemble!r}")
         if self.dp_inference not in ("ancestral", "ddim") or self.dp_num_steps < 1:
             raise ValueError(f"Preset.dp_inference must be ancestral or ddim and dp_num_steps >= 1, got "
                              f"{self.dp_inference!r}, {self.dp_num_steps}")
@@ -103,7 +115,7 @@ PRESETS = {
                     lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,
                            "cp_student": 2}),
-    "full": Preset("full"),
+    "full": Preset("full", execute_points=None, ensemble=None),
 }
 # the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget, the
 # paper's protocol of 50 demonstrations and 20 trials per method
@@ -263,11 +275,12 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
         if not _has_export(runs_root / run):  # only without the train stage
             log(f"[{task}] not evaluating {name}: {runs_root / run} has no export (train it first)")
             return False
-        sampler = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if name == "dp" else {}
+        options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if name == "dp" else {}
+        options.update(execute_points=preset.execute_points, ensemble=preset.ensemble)   # every method alike
         evaluate(task, runs_root / run / "export", mode=mode, workers=preset.workers,
                  trials=preset.test_trials if split == "test" else preset.trials,
                  out=results / f"{keys.task_slug(task)}_{name}", video=not keys.is_robosuite(task),
-                 progress=not quiet, backend=backend, address=address, split=split, **sampler)
+                 progress=not quiet, backend=backend, address=address, split=split, **options)
     return True
 
 

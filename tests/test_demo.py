@@ -26,6 +26,10 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
     assert dp_meta["sampler"]["kind"] == "ddpm" and dp_meta["sampler"]["num_steps"] == 16
     assert dp_meta["sampler"]["ddpm"]["inference"] == "ddim"
     assert json.loads((out / "results" / "drawer_cp" / "meta.json").read_text())["sampler"]["num_steps"] is None
+    # every method executes its chunks alike: 3 points each, ACT's temporal ensembling (Preset.execute_points)
+    for method in ("dp", "cp", "admitdiff_wo_fc", "admitdiff"):
+        ex = json.loads((out / "results" / f"drawer_{method}" / "meta.json").read_text())["execution"]
+        assert ex["execute_points"] == 3 and ex["ensemble"] == 0.01 and ex["export_action_horizon"] == 8
     report = (out / "results" / "report" / "report.md").read_text()
     assert "contact_force_boxplot.png" in report and (out / "results" / "report" / "contact_force_boxplot.png").is_file()
     assert list((out / "results" / "drawer_admitdiff" / "videos").glob("*.mp4"))

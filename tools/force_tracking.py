@@ -1,6 +1,6 @@
 """Issue 23: where the executed command departs from the demonstrated one. Prints JSON.
 
-    python tools/force_tracking.py --export NAME=DIR [--export NAME=DIR ...] [--task drawer] [--seeds 0 1 2]
+    python tools/force_tracking.py [--export NAME=DIR ...] [--task drawer] [--seeds 0 1 2]
                                    [--samples 8] [--windows 4] [--mode admittance]
 
 For every export (e.g. admitdiff_student=runs/drawer/admitdiff_student/export), on the given DEMONSTRATION
@@ -269,7 +269,8 @@ def _mean_rows(rows: list[dict]) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--export", action="append", required=True, help="NAME=DIR of a policy export")
+    ap.add_argument("--export", action="append", default=[],
+                    help="NAME=DIR of a policy export (none: the demonstrator alone, e.g. over --seeds 0 .. 49)")
     ap.add_argument("--task", default="drawer")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="demonstration world seeds")
     ap.add_argument("--mode", default="admittance")
