@@ -11,9 +11,10 @@ import pytest
 from admitdiff import keys
 from admitdiff.control.admittance import AdmittanceConfig
 from admitdiff.sim.executor import Executor
-from admitdiff.sim.scene import HOME_EE_POS, HOME_EE_QUAT, SceneConfig
+from admitdiff.sim.scene import SceneConfig
 from admitdiff.sim.simulator import RobotSim
 from admitdiff.sim.tasks.base import TaskConfig
+from sim_helpers import lower_until_contact, plate_extra
 
 
 def _drawer_gains(**overrides) -> AdmittanceConfig:
@@ -24,31 +25,15 @@ pytestmark = pytest.mark.mujoco
 PLATE_TOP = 0.10  # m, nominal top of the probe plate
 
 
-def _plate(spec):
-    # a small stiff plate under the palm's centre, narrower than the palm so only the palm touches it
-    body = spec.worldbody.add_body(name="probe_plate", pos=[HOME_EE_POS[0] - 0.03, HOME_EE_POS[1] - 0.02, PLATE_TOP - 0.01])
-    body.add_geom(name="probe_plate", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.015, 0.015, 0.01],
-                  solref=[0.004, 1.0], rgba=[0.3, 0.3, 0.8, 1])
-
-
 @pytest.fixture(scope="module")
 def probe():
-    sim = RobotSim(SceneConfig(cameras=(), extras=[_plate]), render=False)
-    m, d, r = sim.model, sim.data, sim.robot
-    plate = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "probe_plate")
+    sim = RobotSim(SceneConfig(cameras=(), extras=[plate_extra("probe_plate", PLATE_TOP)]), render=False)
+    m = sim.model
     # find the EE height at which the hand first touches the plate
-    target = HOME_EE_POS.copy()
-    while True:
-        target[2] -= 0.001
-        r.set_ee_target(target, HOME_EE_QUAT)
-        sim.step(10)
-        touching = [c for c in d.contact[: d.ncon] if plate in (c.geom1, c.geom2)]
-        if touching:
-            break
-        assert target[2] > 0.05
+    plate, touching = lower_until_contact(sim, "probe_plate")
     other = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, c.geom2 if c.geom1 == plate else c.geom1) for c in touching}
     assert all(n.startswith("palm") for n in other), other  # the palm, not a finger, meets the plate
-    return sim, plate, float(r.ee_pos()[2])
+    return sim, plate, float(sim.robot.ee_pos()[2])
 
 
 # Force-tracking probe gains: the drawer's M and B, soft K along z so that F -> F_d. The steady state of

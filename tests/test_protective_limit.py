@@ -4,7 +4,6 @@ force limits as the admittance law, so the force tables compare controllers, not
 Kinematic checks against a spring wall (closed forms), then the real arm in MuJoCo pressing a plate.
 """
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -12,8 +11,9 @@ from admitdiff import keys
 from admitdiff.control import admittance_numba as anb
 from admitdiff.control.admittance import AdmittanceConfig
 from admitdiff.sim.executor import Executor
-from admitdiff.sim.scene import HOME_EE_POS, HOME_EE_QUAT, SceneConfig
+from admitdiff.sim.scene import SceneConfig
 from admitdiff.sim.simulator import RobotSim
+from sim_helpers import lower_until_contact, plate_extra
 
 DT = 0.002
 M, B, K = np.array([6.0, 6.0, 3.0]), np.array([550.0, 550.0, 300.0]), np.array([3000.0, 3000.0, 3000.0])
@@ -90,24 +90,11 @@ def test_position_mode_speed_limit_is_the_admittance_one():
 
 # ---- the real arm: position mode pressing 1 cm into a plate --------------------------------------------
 
-def _plate(spec):
-    body = spec.worldbody.add_body(name="limit_plate", pos=[HOME_EE_POS[0] - 0.03, HOME_EE_POS[1] - 0.02, 0.09])
-    body.add_geom(name="limit_plate", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.015, 0.015, 0.01],
-                  solref=[0.004, 1.0])
-
-
 @pytest.fixture(scope="module")
 def plate_sim():
-    sim = RobotSim(SceneConfig(cameras=(), extras=[_plate]), render=False)
-    m, d, r = sim.model, sim.data, sim.robot
-    plate = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "limit_plate")
-    target = HOME_EE_POS.copy()
-    while not any(plate in (c.geom1, c.geom2) for c in d.contact[: d.ncon]):
-        target[2] -= 0.001
-        r.set_ee_target(target, HOME_EE_QUAT)
-        sim.step(10)
-        assert target[2] > 0.05
-    yield sim, float(r.ee_pos()[2])
+    sim = RobotSim(SceneConfig(cameras=(), extras=[plate_extra("limit_plate", 0.10)]), render=False)
+    lower_until_contact(sim, "limit_plate")
+    yield sim, float(sim.robot.ee_pos()[2])
     sim.close()
 
 
