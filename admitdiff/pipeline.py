@@ -82,6 +82,10 @@ class Preset:
     # intermediate sigmas of the students' sampling chain (CTMConfig.sample_sigmas); () = the paper's one step
     student_sample_sigmas: tuple[float, ...] = ()
 
+    def trials_for(self, split: str) -> int:
+        """Evaluation episodes per cell on ``split``: ``test_trials`` on the held-out test seeds, else ``trials``."""
+        return self.test_trials if split == "test" else self.trials
+
     def __post_init__(self) -> None:
         for k in self.steps:
             if k not in TRAININGS:
@@ -240,10 +244,11 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
             if not _has_export(root / "runs" / slug / run):
                 w = stage_weight("train", n=preset.steps[run], method=run)
                 todo.append((Stage(f"[{task}] training {run} ({preset.steps[run]} steps)", w), "train", task, run))
+        trials = preset.trials_for(split)
         for method, (_, mode) in ((m, EVALS[m]) for m in EVALS if m in methods) if "eval" in stages else ():
-            if not _results_complete(results / f"{slug}_{method}", preset.trials, split):
-                w = stage_weight("eval", n=preset.trials, workers=preset.workers, method=method)
-                todo.append((Stage(f"[{task}] evaluating {method} ({preset.trials} trials, {mode} mode)", w),
+            if not _results_complete(results / f"{slug}_{method}", trials, split):
+                w = stage_weight("eval", n=trials, workers=preset.workers, method=method)
+                todo.append((Stage(f"[{task}] evaluating {method} ({trials} trials, {split} split, {mode} mode)", w),
                              "eval", task, method))
     return todo
 
@@ -278,7 +283,7 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
         options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if name == "dp" else {}
         options.update(execute_points=preset.execute_points, ensemble=preset.ensemble)   # every method alike
         evaluate(task, runs_root / run / "export", mode=mode, workers=preset.workers,
-                 trials=preset.test_trials if split == "test" else preset.trials,
+                 trials=preset.trials_for(split),
                  out=results / f"{keys.task_slug(task)}_{name}", video=not keys.is_robosuite(task),
                  progress=not quiet, backend=backend, address=address, split=split, **options)
     return True

@@ -76,11 +76,11 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     # the plots and the first video of each cell, copied next to the results file, with links that work there
     results_md = Path(args.results_md)
-    media = results_md.parent / "media" / preset.name
+    name = f"{preset.name}{'_vision' if args.vision else ''}{'_test' if args.split == 'test' else ''}"
+    media = results_md.parent / "media" / name   # plots and videos; the split's own (a test run keeps the dev media)
     report = report_markdown([res["results"]], media, videos_per_cell=1, copy_videos=True, tables=False,
                              link_prefix=Path(os.path.relpath(media, results_md.parent)).as_posix() + "/")
     # every cell's episodes.csv + meta.json committed under docs/results/<name>, the tables generated from them
-    name = f"{preset.name}{'_vision' if args.vision else ''}{'_test' if args.split == 'test' else ''}"
     published = results_md.parent / "results" / name
     publish(res["results"], published)
     src = Path(os.path.relpath(published, results_md.parent)).as_posix()
