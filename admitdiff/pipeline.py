@@ -277,14 +277,17 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
         from admitdiff.evaluation.rollout import evaluate
 
         run, mode = EVALS[name]
+        out = results / f"{keys.task_slug(task)}_{name}"
+        if _results_complete(out, preset.trials_for(split), split):   # finished since the stages were planned
+            log(f"[{task}] {name}: {out} is complete already, not evaluated again")
+            return True
         if not _has_export(runs_root / run):  # only without the train stage
             log(f"[{task}] not evaluating {name}: {runs_root / run} has no export (train it first)")
             return False
         options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if name == "dp" else {}
         options.update(execute_points=preset.execute_points, ensemble=preset.ensemble)   # every method alike
         evaluate(task, runs_root / run / "export", mode=mode, workers=preset.workers,
-                 trials=preset.trials_for(split),
-                 out=results / f"{keys.task_slug(task)}_{name}", video=not keys.is_robosuite(task),
+                 trials=preset.trials_for(split), out=out, video=not keys.is_robosuite(task),
                  progress=not quiet, backend=backend, address=address, split=split, **options)
     return True
 

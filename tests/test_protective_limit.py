@@ -66,8 +66,8 @@ def test_position_mode_is_unchanged_where_no_limit_acts():
     rng = np.random.default_rng(3)
     law = anb.pack_law(M, B, K, DT, 0.03, V_MAX, LIMIT)
     p, v, flags = np.zeros(3), np.zeros(3), np.zeros(4, np.int64)
-    p_d = np.cumsum(rng.uniform(-1, 1, (200, 3)) * 0.0004, axis=0)  # <= 0.35 m/s per axis... keep |v| < V_MAX
-    p_d *= 0.5
+    p_d = np.cumsum(rng.uniform(-1, 1, (200, 3)) * 0.0004, axis=0)
+    p_d *= 0.5   # steps of <= 0.2 mm per axis per 2 ms: |v| <= 0.17 m/s < V_MAX
     tr_f, tr_cmd = np.zeros((200, 3)), np.zeros((200, 3))
     for k in range(200):
         f = rng.normal(0, 5.0, 3)  # |F| well under the limit

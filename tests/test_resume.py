@@ -143,3 +143,24 @@ def test_pipeline_resumes_a_killed_training_instead_of_retraining(tmp_path):
     (run / "export").mkdir()
     (run / "export" / "config.json").write_text("{}")                 # config without manifest: not done
     assert not _has_export(run)
+
+
+def test_an_evaluation_finished_after_the_plan_is_not_run_again(tmp_path):
+    """A study plans its stages at the start; a cell completed meanwhile (another process, an earlier stage)
+    is found complete when its stage comes up and left as it is (here: no export exists, so an evaluation
+    would have failed), while an incomplete cell still needs its export."""
+    import json
+
+    from admitdiff.pipeline import PRESETS, _run_stage
+
+    res, logs = tmp_path / "results_test", []
+    cell = res / "drawer_dp"
+    cell.mkdir(parents=True)
+    (cell / "summary.json").write_text(json.dumps({"trials": 2}))
+    (cell / "meta.json").write_text(json.dumps({"split": "test"}))
+    before = sorted(p.name for p in cell.iterdir())
+    assert _run_stage("eval", "drawer", "dp", PRESETS["smoke"], tmp_path, res, logs.append, True, split="test")
+    assert "complete already" in logs[-1] and sorted(p.name for p in cell.iterdir()) == before
+    # the same cell on the dev split is not complete: without an export it cannot run
+    assert not _run_stage("eval", "drawer", "dp", PRESETS["smoke"], tmp_path, res, logs.append, True, split="dev")
+    assert "has no export" in logs[-1]

@@ -43,7 +43,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from admitdiff import keys  # noqa: E402
 from admitdiff.evaluation.metrics import episode_metrics, steady_mask  # noqa: E402
-from admitdiff.evaluation.rollout import PROGRESS_EPS, episode_record, moving_mask, progress_index  # noqa: E402
+from admitdiff.evaluation.rollout import (PROGRESS_EPS, episode_record, moving_mask, progress_index,  # noqa: E402
+                                          set_execute_points)
 
 N_SUB = keys.SUBSTEPS
 DT = keys.PHYSICS_DT
@@ -190,7 +191,7 @@ def sampler_spread(policy, demo: dict, task: str, n_windows: int, n_samples: int
         return {"n_windows": 0}
     chosen = steps[np.linspace(0, len(steps) - 1, n_windows).round().astype(int)]
     gen = torch.Generator().manual_seed(0)
-    std_p, std_f, bias_p, bias_f, nyq, nyq_lab = [], [], [], [], [], []
+    std_p, std_f, bias_p, bias_f, zigzag, zigzag_lab = [], [], [], [], [], []
     for t in chosen:
         win = {k: torch.as_tensor(s[k][t - to + 1:t + 1], dtype=torch.float64)[None].repeat(n_samples, 1, 1)
                for k in policy.config.obs_spec()}
@@ -201,8 +202,8 @@ def sampler_spread(policy, demo: dict, task: str, n_windows: int, n_samples: int
         # difference| / 4 (mm), the amplitude A of a period-2 +-A alternation, zero for a constant-velocity motion;
         # the demonstration's labels over the same steps as the reference
         fut, lab_fut = chunk[:, to - 1:, keys.ACTION_POS], s[keys.ACTION][t:t + chunk.shape[1] - to + 1, keys.ACTION_POS]
-        nyq.append(np.abs(np.diff(fut, 2, axis=1)).mean((0, 1)) / 4 * 1e3)
-        nyq_lab.append(np.abs(np.diff(lab_fut, 2, axis=0)).mean(0) / 4 * 1e3)
+        zigzag.append(np.abs(np.diff(fut, 2, axis=1)).mean((0, 1)) / 4 * 1e3)
+        zigzag_lab.append(np.abs(np.diff(lab_fut, 2, axis=0)).mean(0) / 4 * 1e3)
         std_p.append(pts[..., keys.ACTION_POS].std(0).mean(0) * 1e3)
         std_f.append(pts[..., keys.ACTION_FORCE].std(0).mean(0))
         bias_p.append(np.abs(pts[..., keys.ACTION_POS].mean(0) - lab[:, keys.ACTION_POS]).mean(0) * 1e3)
@@ -211,7 +212,7 @@ def sampler_spread(policy, demo: dict, task: str, n_windows: int, n_samples: int
             "network_evaluations": policy.num_network_evaluations(num_steps),
             "pd_std_mm": np.mean(std_p, 0), "fd_std_n": np.mean(std_f, 0),
             "pd_mean_minus_label_mm": np.mean(bias_p, 0), "fd_mean_minus_label_n": np.mean(bias_f, 0),
-            "pd_zigzag_mm": np.mean(nyq, 0), "label_pd_zigzag_mm": np.mean(nyq_lab, 0)}
+            "pd_zigzag_mm": np.mean(zigzag, 0), "label_pd_zigzag_mm": np.mean(zigzag_lab, 0)}
 
 
 def plot_tracking(path: Path, demo: dict, pols: dict[str, dict], ta: int) -> None:
@@ -295,7 +296,7 @@ def main(argv=None) -> int:
     for name, path in exports.items():
         policy = load_policy(path)
         if args.execute_points is not None:
-            policy.config.action_horizon = args.execute_points   # as admitdiff eval --execute-points
+            set_execute_points(policy, args.execute_points, path)   # as admitdiff eval --execute-points
         ta = ta0 = policy.config.action_horizon
         pols = {s: policy_episode(args.task, policy, s, args.mode, blend_points=args.blend, ensemble=args.ensemble)
                 for s in args.seeds}
@@ -321,4 +322,10 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from admitdiff.errors import UserError
+
+    try:
+        raise SystemExit(main())
+    except UserError as e:   # a user's mistake: one line, status 2 (as the admitdiff command)
+        print(f"force_tracking: {e}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import json
 import os
-import re
 import subprocess
 import sys
 import time
@@ -30,7 +29,7 @@ from pathlib import Path
 
 def main() -> None:
     from admitdiff import keys
-    from admitdiff.evaluation.published import block, publish
+    from admitdiff.evaluation.published import block, publish, shift_headings
     from admitdiff.data.store import atomic_write_bytes
     from admitdiff.evaluation.report import report_markdown
     from admitdiff.pipeline import EVALS, PRESETS, STAGES, run_study
@@ -97,7 +96,7 @@ def main() -> None:
         "`python tools/reproduce.py --check` recomputes them)", "",
         block(results_md.parent, src, level=3), "",
         "## Plots and videos (from the run's traces; the traces are not committed)", "",
-        re.sub(r"(?m)^## ", "### ", report),
+        shift_headings(report, 3),
     ]
     atomic_write_bytes(results_md, "\n".join(md).encode())
     print(f"wrote {args.results_md}; report at {res['report']}")

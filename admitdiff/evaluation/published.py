@@ -45,8 +45,8 @@ def publish(results_root: str | Path, dest: str | Path) -> list[Path]:
     return written
 
 
-def _shift_headings(text: str, level: int) -> str:
-    """tables_markdown writes level-2 headings; move them to ``level``."""
+def shift_headings(text: str, level: int) -> str:
+    """Move the level-2 headings report.py writes to ``level``."""
     return re.sub(r"(?m)^## ", "#" * level + " ", text)
 
 
@@ -61,7 +61,7 @@ def generate(md_dir: str | Path, src: str, level: int = 3, kind: str = "tables")
     root = Path(md_dir) / src
     runs, problems = find_runs([root])
     text = (tables_markdown if kind == "tables" else cells_table)(runs, problems).replace(str(root), src)
-    return _shift_headings(text, level).rstrip("\n") + "\n"
+    return shift_headings(text, level).rstrip("\n") + "\n"
 
 
 def block(md_dir: str | Path, src: str, level: int = 3, kind: str = "tables") -> str:

@@ -334,8 +334,9 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
                      f"{_num(s['chatter_n2'], '.2f')} | {_limited(s)}, {_num(s['force_limit_hits'], '.0f')} | "
                      f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_mean_std_n'], '.1f')} (peak "
                      f"{_num(s['force_peak_median_n'], '.1f')}) | {outcomes} |")
-    md = ["\n".join(lines), "", seeds_line(runs, seed_problems(runs)), ""]
-    probs = problems + seed_problems(runs)
+    mismatched = seed_problems(runs)
+    md = ["\n".join(lines), "", seeds_line(runs, mismatched), ""]
+    probs = problems + mismatched
     if probs:
         md += ["Missing or partial results:", ""] + [f"- {p}" for p in probs] + [""]
     return "\n".join(md)

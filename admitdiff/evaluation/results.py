@@ -192,7 +192,12 @@ class RunResults:
         return self.meta.get("method")
 
     def summary(self) -> dict:
-        return summarize(self.rows)
+        """:func:`summarize` of the rows, computed once (every table of a report reads it)."""
+        if self._summary is None:
+            self._summary = summarize(self.rows)
+        return self._summary
+
+    _summary: dict | None = None
 
     def traces(self) -> dict[int, dict[str, np.ndarray]]:
         out = {}

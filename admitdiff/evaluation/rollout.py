@@ -285,6 +285,16 @@ def progress_index(task: str | None) -> int | None:
     return int(index)
 
 
+def set_execute_points(policy, n: int, name: str = "the policy") -> None:
+    """Execute only the first ``n`` points of each chunk (To <= n <= the export's Ta): the policy's config is the
+    one place Ta is read from (the env, ``ChunkPolicy``, the metrics). A bad ``n`` is a one-line UserError."""
+    c = policy.config
+    if not c.obs_horizon <= n <= c.action_horizon:
+        raise UserError(f"--execute-points must lie in [To, Ta] = [{c.obs_horizon}, {c.action_horizon}] for "
+                        f"{name}, got {n}")
+    c.action_horizon = int(n)
+
+
 def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, seed: int = 0,
                  cameras: tuple[str, ...] = (), image_size: int = 96, num_steps: int | None = None,
                  progress: str | None = None, max_seconds: float | None = None, backend: str = "local",
@@ -355,11 +365,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
             raise UserError(f"--dp-inference: {policy_dir} samples with {policy.config.sampler!r}, not DDPM")
         policy.config.ddpm = dataclasses.replace(policy.config.ddpm, inference=dp_inference)
     if execute_points is not None:
-        c = policy.config
-        if not c.obs_horizon <= execute_points <= c.action_horizon:
-            raise UserError(f"--execute-points must lie in [To, Ta] = [{c.obs_horizon}, {c.action_horizon}] for "
-                            f"{policy_dir}, got {execute_points}")
-        c.action_horizon = int(execute_points)   # the one place Ta is read from (env, ChunkPolicy, metrics)
+        set_execute_points(policy, execute_points, str(policy_dir))
     chunk_options = {"blend_points": int(blend_points), "ensemble": ensemble}
     try:
         ChunkPolicy(policy=policy, **chunk_options)
