@@ -181,7 +181,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                out=out, seed=args.seed, max_seconds=args.seconds, backend=args.backend,
                                address=args.address, split=args.split, num_steps=args.num_steps,
                                dp_inference=args.dp_inference, execute_points=args.execute_points,
-                               blend_points=args.blend, ensemble=args.ensemble)
+                               blend_points=args.blend, ensemble=args.ensemble, device=args.device)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -235,14 +235,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     from admitdiff.pipeline import PRESETS, run_study
 
-    preset = PRESETS[args.preset]
+    preset = dataclasses.replace(PRESETS[args.preset], low_dim=args.obs == "lowdim")
     if args.trials:
         preset = dataclasses.replace(preset, trials=args.trials)
     if args.workers:
         preset = dataclasses.replace(preset, workers=args.workers)
-    out = args.out or f"runs/{args.preset}"
+    out = args.out or f"runs/{args.preset}{'_lowdim' if preset.low_dim else ''}"
     t0 = time.perf_counter()
-    print(f"admitdiff demo: preset {preset.name!r}, task {args.task}, output {out}")
+    print(f"admitdiff demo: preset {preset.name!r}, task {args.task}, observations {args.obs}, output {out}")
     res = run_study([args.task], preset, root=out, quiet=True)
     report = open(res["report"]).read()
     table = report.split("## Success rate", 1)[1].split("## Contact force per task", 1)[0]
@@ -315,6 +315,9 @@ def _add_eval_commands(sub) -> None:
     ev.add_argument("--backend", choices=["local", "ray"], default="local",
                     help="local: a TorchRL collector over a ParallelEnv; ray: TorchRL's RayCollector on a Ray "
                          "cluster (the same episodes for the same seeds)")
+    ev.add_argument("--device", default="cpu",
+                    help="where the policy runs: cpu, cuda or auto (the GPU if there is one) (batched inference on the GPU; the physics stays on the "
+                         "CPU workers)")
     ev.add_argument("--address", default=None,
                     help="with --backend ray: a running cluster ('auto' or HOST:PORT); default: start a local one")
     ev.add_argument("--video", action="store_true", help="write global-camera mp4s of the first episode per env")
@@ -391,9 +394,14 @@ def _add_demo_command(sub) -> None:
                          "(tools/reproduce.py); long: the study with 3x the teacher and DP steps; full: larger "
                          "networks, longer training")
     dm.add_argument("--task", default="drawer", choices=TASK_NAMES, help="the task")
+    dm.add_argument("--obs", choices=["vision", "lowdim"], default="vision",
+                    help="vision: the task's cameras + proprioception (+ the wrench for AdmitDiff), the paper's "
+                         "setting; lowdim: the simulator's object state instead of images (cheaper, not available "
+                         "on a real robot)")
     dm.add_argument("--trials", type=_count(1), default=None, help="evaluation episodes per method (default: the preset's)")
     dm.add_argument("--workers", type=_count(1), default=None, help="collection and evaluation processes (default: the preset's)")
-    dm.add_argument("--out", default=None, help="study folder (default: runs/<preset>); reruns resume")
+    dm.add_argument("--out", default=None, help="study folder (default: runs/<preset>, runs/<preset>_lowdim with "
+                                                "--obs lowdim); reruns resume")
     dm.set_defaults(func=_cmd_demo)
 
 

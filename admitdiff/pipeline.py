@@ -46,6 +46,13 @@ EVALS = {
 }
 
 
+# The CPU presets' image encoder (tools/bench_train.py --sections encoders, docs/results.md "Choosing the CPU image
+# encoder"): a 3-stage ResNet of one BasicBlock per stage, widths 16-32-64 (86k parameters per camera, ResNet-18
+# has 11.2M), on the 84 px crops of the 96 px images, spatial-softmax head. One teacher training step at batch 64
+# with the drawer's camera: 3.3 ms per sample vs 33.8 for ResNet-18 on this 2-core CPU (10x).
+VISION_CPU_ENCODER = {"widths": (16, 32, 64), "blocks": (1, 1, 1)}
+
+
 @dataclass
 class Preset:
     """How much of everything a study does. ``demo`` fits a 2-core CPU in ~20 minutes; ``full`` is the paper's
@@ -72,7 +79,11 @@ class Preset:
     steps: dict[str, int] = field(default_factory=lambda: {"admitdiff_teacher": 3000, "admitdiff_student": 1500,
                                                            "dp": 3000, "cp_teacher": 3000, "cp_student": 1500})
     batch_size: int = 128
+    # observations: False (the main setting, issue 19) = the task's cameras + proprioception (+ the wrench for
+    # AdmitDiff), no simulator object state; True = object state instead of images (the cheaper option)
     low_dim: bool = True
+    # image encoder overrides (EncoderConfig fields) of the vision setting; {} = the paper's ResNet-18
+    vision_encoder: dict = field(default_factory=lambda: dict(VISION_CPU_ENCODER))
     unet_down_dims: tuple[int, ...] = (64, 128, 256)
     lowdim_hidden_dim: int = 128
     lowdim_feature_dim: int = 64
@@ -117,9 +128,10 @@ PRESETS = {
                           "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
     "smoke": Preset("smoke", episodes=2, trials=2, test_trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
                     lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
+                    vision_encoder={"widths": (8, 16), "blocks": (1, 1), "num_keypoints": 8, "image_feature_dim": 16},
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,
                            "cp_student": 2}),
-    "full": Preset("full", execute_points=None, ensemble=None),
+    "full": Preset("full", execute_points=None, ensemble=None, vision_encoder={}),
 }
 # the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget, the
 # paper's protocol of 50 demonstrations and 20 trials per method
@@ -154,6 +166,8 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
                  p + "encoder.lowdim_feature_dim", str(preset.lowdim_feature_dim)]
         if preset.low_dim:
             args += [p + "cameras", "[]"]
+        for name, value in preset.vision_encoder.items() if not preset.low_dim else ():
+            args += [p + "encoder." + name, json.dumps(list(value) if isinstance(value, tuple) else value)]
     else:
         args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export"),
                  "--model.init_args.ctm.sample_sigmas", json.dumps(list(preset.student_sample_sigmas))]
@@ -219,7 +233,7 @@ def _check_vision_store(task: str, store, preset: Preset) -> None:
     lacking = [k for k in need if k not in (store.schema or {})]
     if lacking:
         raise UserError(f"{store.root}: this demonstration store has no {lacking} images (collected for "
-                        "low-dimensional training); give the vision study its own folder")
+                        "low-dimensional training: `--obs lowdim` uses it); give the vision study its own folder")
 
 
 def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages: tuple[str, ...],
@@ -286,7 +300,7 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
             return False
         options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if name == "dp" else {}
         options.update(execute_points=preset.execute_points, ensemble=preset.ensemble)   # every method alike
-        evaluate(task, runs_root / run / "export", mode=mode, workers=preset.workers,
+        evaluate(task, runs_root / run / "export", mode=mode, workers=preset.workers, device="auto",
                  trials=preset.trials_for(split), out=out, video=not keys.is_robosuite(task),
                  progress=not quiet, backend=backend, address=address, split=split, **options)
     return True

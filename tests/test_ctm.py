@@ -55,7 +55,7 @@ def test_student_initialized_from_teacher_is_the_teachers_euler_step():
     torch.manual_seed(0)
     cfg = tiny_policy_config(sampler="teacher")
     teacher = AdmitDiffPolicy(cfg)
-    teacher.set_stats(unit_stats(cfg.normalized_dims()))
+    teacher.set_stats(unit_stats(cfg.normalized_dims(), cfg.image_channels()))
     student = AdmitDiffPolicy.student_from_teacher(teacher)
     assert student.config.sampler == "student" and student.net.unet.two_time
     cond = torch.randn(3, teacher.net.encoder.cond_dim)
@@ -128,7 +128,7 @@ def test_policy_distillation_loss_gradient_is_nonzero_for_the_unet_student():
     torch.manual_seed(0)
     cfg = tiny_policy_config(sampler="teacher", ctm=CTMConfig(k_dsm=0.0))
     teacher = AdmitDiffPolicy(cfg)
-    teacher.set_stats(unit_stats(cfg.normalized_dims()))
+    teacher.set_stats(unit_stats(cfg.normalized_dims(), cfg.image_channels()))
     student = AdmitDiffPolicy.student_from_teacher(teacher)
     target = AdmitDiffPolicy.student_from_teacher(teacher).requires_grad_(False)
     teacher.requires_grad_(False)

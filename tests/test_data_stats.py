@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import statistics
 import sys
 from pathlib import Path
 
@@ -33,9 +34,17 @@ def store(tmp_path):
 def test_stats_match_direct_computation_over_successful_episodes(store):
     stats = compute_stats(store)
     default_keys = {name.rsplit(".", 1)[0] for name in stats}
-    assert default_keys == {keys.EE_POS, keys.EE_ROT6D, keys.FINGERS, keys.WRENCH, keys.ACTION,
-                            keys.OBJECT_STATE, "pos_cmd", "gains"}   # no images, no int/bool extras
-    for key in default_keys:
+    assert default_keys == {keys.EE_POS, keys.EE_ROT6D, keys.FINGERS, keys.WRENCH, keys.ACTION, keys.OBJECT_STATE,
+                            "pos_cmd", "gains", keys.IMAGE_GLOBAL, keys.IMAGE_PALM}   # no int/bool extras
+    # images: per channel over every pixel, in [0, 1]; each frame of episode e is the grey level step + 7 e
+    # (palm: + 1), so episodes 0 and 2 hold the levels 0..5 and 14..20
+    for key, shift in ((keys.IMAGE_GLOBAL, 0), (keys.IMAGE_PALM, 1)):
+        levels = [v + shift for v in [*range(0, 6), *range(14, 21)]]
+        for stat, want in (("min", min(levels)), ("max", max(levels)), ("mean", statistics.fmean(levels)),
+                           ("std", statistics.pstdev(levels))):
+            assert stats[f"{key}.{stat}"].shape == (3,)
+            torch.testing.assert_close(stats[f"{key}.{stat}"], torch.full((3,), want / 255), rtol=1e-5, atol=1e-7)
+    for key in default_keys - {keys.IMAGE_GLOBAL, keys.IMAGE_PALM}:
         x = torch.cat([store.episode(i)[key] for i in (0, 2)]).double()   # episode 1 failed: excluded
         assert stats[f"{key}.min"].dtype == torch.float32 and stats[f"{key}.min"].shape == (x.shape[1],)
         torch.testing.assert_close(stats[f"{key}.min"], x.min(0).values.float())
@@ -64,8 +73,8 @@ def test_include_failed_and_slices(store):
 
 
 def test_key_errors(store):
-    with pytest.raises(ValueError, match="no stats for 'image_global'"):
-        compute_stats(store, [keys.IMAGE_GLOBAL])
+    with pytest.raises(ValueError, match=r"no stats for 'extra/count': not a float key or a camera image"):
+        compute_stats(store, ["extra/count"])
     with pytest.raises(KeyError, match="'velocity' is not in the store"):
         compute_stats(store, ["velocity"])
     with pytest.raises(FileNotFoundError, match="compute_stats"):

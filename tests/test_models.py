@@ -9,7 +9,8 @@ from torch import nn
 from admitdiff import keys
 from admitdiff.models import AdmitDiffPolicy, EncoderConfig, MinMaxNormalizer, PolicyConfig, UNetConfig
 from admitdiff.models.config import HEAD_SLICES, DDPMConfig, EDMConfig
-from admitdiff.models.encoders import ObservationEncoder, center_crop, random_crop
+from admitdiff.models.encoders import ObservationEncoder, ResNet, SpatialSoftmax, center_crop, random_crop
+from admitdiff.models.normalizer import unit_stats
 from admitdiff.models.heads import MultiLevelFusion, PredictionHead
 from admitdiff.models.unet1d import ConditionalUnet1D
 
@@ -29,6 +30,8 @@ def stats_for(cfg: PolicyConfig, lo: float = -2.0, hi: float = 3.0) -> dict[str,
     for k in cfg.normalized_dims():
         d = keys.ACTION_DIM if k == keys.ACTION else cfg.obs_spec()[k][0]
         out[f"{k}.min"], out[f"{k}.max"] = torch.full((d,), lo), torch.full((d,), hi)
+    for k, c in cfg.image_channels().items():
+        out[f"{k}.mean"], out[f"{k}.std"] = torch.full((c,), 0.5), torch.full((c,), 0.25)
     return out
 
 
@@ -121,6 +124,7 @@ def test_two_time_network_equals_one_time_network_at_initialization():
 def test_image_encoder_uses_groupnorm_and_crops():
     cfg = config(cameras=("global", "palm"))
     enc = ObservationEncoder(cfg)
+    enc.set_stats(stats_for(cfg))
     assert not any(isinstance(m, nn.BatchNorm2d) for m in enc.modules())
     assert any(isinstance(m, nn.GroupNorm) for m in enc.modules())
     obs = obs_window(cfg, 2)
@@ -130,7 +134,8 @@ def test_image_encoder_uses_groupnorm_and_crops():
     enc.eval()
     c = enc.crop(obs)[keys.IMAGE_GLOBAL]
     torch.testing.assert_close(c, obs[keys.IMAGE_GLOBAL][..., 2:30, 2:30])  # center crop
-    assert enc(enc.crop(obs)).shape == (2, cfg.obs_horizon * (2 * 512 + 8))
+    # spatial-softmax head: image_feature_dim (64) per camera + the low-dim MLP's 8
+    assert enc(enc.crop(obs)).shape == (2, cfg.obs_horizon * (2 * 64 + 8))
 
 
 def test_random_crop_takes_a_window_of_the_image():
@@ -142,9 +147,13 @@ def test_random_crop_takes_a_window_of_the_image():
     assert torch.equal(center_crop(img, (2, 2)), img[..., 2:4, 2:4])
 
 
-def test_encoder_scales_uint8_to_unit_range():
+def test_encoder_scales_uint8_and_normalises_each_channel_with_the_stats():
     cfg = config(cameras=("global",))
     enc = ObservationEncoder(cfg).eval()
+    with pytest.raises(KeyError, match=r"the stats have no \['image_global.mean', 'image_global.std'\]"):
+        enc.set_stats(unit_stats(cfg.normalized_dims()))
+    enc.set_stats({f"{keys.IMAGE_GLOBAL}.mean": torch.tensor([0.5, 0.2, 0.0]),
+                   f"{keys.IMAGE_GLOBAL}.std": torch.tensor([0.25, 0.4, 0.0])})   # a flat channel: std floored
     seen = {}
 
     def hook(module, inputs, output):
@@ -154,10 +163,45 @@ def test_encoder_scales_uint8_to_unit_range():
     obs = obs_window(cfg, 1)
     obs[keys.IMAGE_GLOBAL][:] = 255
     enc(enc.crop(obs))
-    assert float(seen["x"].min()) == 1.0 and float(seen["x"].max()) == 1.0
+    x = seen["x"]                                     # (To, 3, 28, 28): (1 - mean) / std per channel
+    for ch, want in enumerate([(1 - 0.5) / 0.25, (1 - 0.2) / 0.4, (1 - 0.0) * 255]):
+        assert torch.allclose(x[:, ch], torch.tensor(want), rtol=1e-6), (ch, float(x[:, ch].mean()), want)
     obs[keys.IMAGE_GLOBAL] = obs[keys.IMAGE_GLOBAL].float()
     with pytest.raises(TypeError, match="expected uint8"):
         enc.crop(obs)
+
+
+def test_resnet18_config_is_torchvisions_resnet18():
+    """widths (64..512) x blocks (2, 2, 2, 2) holds torchvision's ResNet-18 parameters under the same names, and
+    with them computes torchvision's features (both with GroupNorm for BatchNorm)."""
+    import torchvision
+
+    ref = torchvision.models.resnet18(weights=None, norm_layer=lambda c: nn.GroupNorm(c // 16, c))
+    ref.fc = nn.Identity()
+    ours = ResNet(3, (64, 128, 256, 512), (2, 2, 2, 2), channels_per_group=16)
+    want = {k: v.shape for k, v in ref.state_dict().items()}
+    assert {k: v.shape for k, v in ours.state_dict().items()} == want
+    ours.load_state_dict(ref.state_dict())
+    x = torch.randn(2, 3, 64, 64, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        torch.testing.assert_close(ours(x).mean(dim=(-2, -1)), ref.eval()(x))
+
+
+def test_spatial_softmax_finds_a_peak_where_it_is():
+    """One hot pixel at row r, column c of an (h, w) map: the keypoint is its (x, y) on the [-1, 1] grid."""
+    ss = SpatialSoftmax(in_channels=1, num_keypoints=1)
+    with torch.no_grad():
+        ss.keypoints.weight.fill_(1.0)
+        ss.keypoints.bias.zero_()
+    h, w = 5, 9
+    for r, c in ((0, 0), (4, 8), (1, 6)):
+        fmap = torch.zeros(1, 1, h, w)
+        fmap[0, 0, r, c] = 50.0                                        # softmax ~ one-hot
+        xy = ss(fmap)[0]
+        torch.testing.assert_close(xy, torch.tensor([-1 + 2 * c / (w - 1), -1 + 2 * r / (h - 1)]),
+                                   atol=1e-6, rtol=0)
+    flat = ss(torch.zeros(1, 1, h, w))[0]                             # uniform map: the centre
+    torch.testing.assert_close(flat, torch.zeros(2), atol=1e-6, rtol=0)
 
 
 # ---- normalizer ------------------------------------------------------------------------------------------

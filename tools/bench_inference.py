@@ -77,7 +77,7 @@ def main() -> None:
             cfg = PolicyConfig(**modes[mode], **kw, edm=EDMConfig(num_steps=args.teacher_steps), ddpm=DDPMConfig(),
                                unet=unet)
             policy = AdmitDiffPolicy(cfg).eval()
-            policy.set_stats(unit_stats(cfg.normalized_dims()))
+            policy.set_stats(unit_stats(cfg.normalized_dims(), cfg.image_channels()))
             policy = policy.to(device)
             obs = {k: v.to(device) for k, v in _obs(cfg).items()}
             reps = args.teacher_repeats if name in ("teacher", "dp") else args.repeats

@@ -1,6 +1,6 @@
 """Training throughput as JSON: the data path before / after the TorchRL replay buffer, and the three losses.
 
-    python tools/bench_train.py [--sections data,model] [--batch-size 64] [--data-batches 40] [--rounds 5]
+    python tools/bench_train.py [--sections data,model,encoders] [--batch-size 64] [--data-batches 40] [--rounds 5]
                                 [--num-workers 0] [--model-batch-size 16] [--steps 5] [--threads 1]
 
 ``data``: windows/s of the DataModule's training loader on one synthetic store (``data.synthetic``, 40 episodes of
@@ -13,7 +13,9 @@ optimizer step of the tests' CPU-sized teacher (``training.diagnostics.tiny_poli
 (low-dim only): the samples/s a training run sees. ``model``: one optimizer step = the policy's loss (EDM teacher L_DSM, CTM
 student L_cons with a frozen teacher and target network, DDPM) + backward + AdamW, paper-size networks on
 synthetic windows, no Lightning and no data loading. Prints {"data": {mode: {...}}, "results": {mode: {method:
-{"windows_per_s", "step_ms_p50"}}}}.
+{"windows_per_s", "step_ms_p50"}}}}. ``encoders``: the image-encoder candidates (``ENCODER_CANDIDATES``: ResNet-18 and
+narrower ResNets, 96 or 64 px images), each with the drawer's camera and with both: forward and teacher training
+step in ms per sample (the demo preset's U-Net), the numbers the CPU vision preset was chosen by.
 """
 
 from __future__ import annotations
@@ -190,7 +192,7 @@ def _batch(cfg: PolicyConfig, b: int, device: torch.device) -> dict[str, torch.T
 
 def _loss_fn(name: str, cfg: PolicyConfig, device: torch.device):
     policy = AdmitDiffPolicy(cfg).to(device)
-    policy.set_stats(unit_stats(cfg.normalized_dims()))
+    policy.set_stats(unit_stats(cfg.normalized_dims(), cfg.image_channels()))
     if name == "student":
         teacher = policy.eval().requires_grad_(False)
         policy = AdmitDiffPolicy.student_from_teacher(teacher)
@@ -228,6 +230,69 @@ def model_results(args, device: torch.device) -> dict:
     return results
 
 
+# ---- image encoder candidates (issue 19): the paper's ResNet-18 and narrower ones of the same family --------
+ENCODER_CANDIDATES = {
+    "resnet18_84": dict(widths=(64, 128, 256, 512), blocks=(2, 2, 2, 2), image_shape=(3, 96, 96), crop_shape=(84, 84)),
+    "resnet18_half_84": dict(widths=(32, 64, 128, 256), blocks=(2, 2, 2, 2), image_shape=(3, 96, 96),
+                             crop_shape=(84, 84)),
+    "resnet10_w32_84": dict(widths=(32, 64, 128, 256), blocks=(1, 1, 1, 1), image_shape=(3, 96, 96),
+                            crop_shape=(84, 84)),
+    "resnet10_w16_84": dict(widths=(16, 32, 64, 128), blocks=(1, 1, 1, 1), image_shape=(3, 96, 96),
+                            crop_shape=(84, 84)),
+    "resnet8_w16_84": dict(widths=(16, 32, 64), blocks=(1, 1, 1), image_shape=(3, 96, 96), crop_shape=(84, 84)),
+    "resnet10_w16_56": dict(widths=(16, 32, 64, 128), blocks=(1, 1, 1, 1), image_shape=(3, 64, 64),
+                            crop_shape=(56, 56)),
+    "resnet8_w16_56": dict(widths=(16, 32, 64), blocks=(1, 1, 1), image_shape=(3, 64, 64), crop_shape=(56, 56)),
+}
+
+
+def encoder_results(args, device: torch.device) -> dict:
+    """Per candidate and camera set: the observation encoder's forward (eval, no grad) and one teacher training
+    step (loss + backward + AdamW; the demo preset's U-Net) in ms per sample, at ``--model-batch-size``."""
+    from admitdiff.models import EncoderConfig, UNetConfig
+    from admitdiff.pipeline import PRESETS
+
+    demo = PRESETS["demo"]
+    out: dict[str, dict] = {}
+    for name, enc in ENCODER_CANDIDATES.items():
+        for cams in (("global",), ("global", "palm")):
+            cfg = PolicyConfig(method="admitdiff", sampler="teacher", cameras=cams,
+                               encoder=EncoderConfig(**enc, lowdim_hidden_dim=demo.lowdim_hidden_dim,
+                                                     lowdim_feature_dim=demo.lowdim_feature_dim),
+                               unet=UNetConfig(down_dims=demo.unet_down_dims))
+            policy, loss_fn = _loss_fn("teacher", cfg, device)
+            batch = _batch(cfg, args.model_batch_size, device)
+            encoder = policy.net.encoder
+            obs = {k: batch[k] for k in cfg.obs_spec()}
+
+            def forward():
+                with torch.no_grad():
+                    encoder(policy.prepare_obs(obs))
+
+            opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+
+            def step():
+                loss = loss_fn(batch)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+
+            row = {"image_params": sum(p.numel() for p in encoder.images.parameters())}
+            for label, fn, train in (("forward", forward, False), ("train_step", step, True)):
+                policy.train(train)
+                times = []
+                for i in range(args.steps + 1):
+                    t0 = time.perf_counter()
+                    fn()
+                    if device.type == "cuda":
+                        torch.cuda.synchronize()
+                    if i > 0:
+                        times.append(time.perf_counter() - t0)
+                row[f"{label}_ms_per_sample"] = round(statistics.median(times) * 1e3 / args.model_batch_size, 3)
+            out[f"{name}/{'+'.join(cams)}"] = {**row, **{k: list(v) for k, v in enc.items()}}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sections", default="data,model", help="data, model or both")
@@ -245,8 +310,8 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
     sections = set(args.sections.split(","))
-    if not sections or sections - {"data", "model"}:
-        ap.error(f"--sections takes data and/or model, got {args.sections!r}")
+    if not sections or sections - {"data", "model", "encoders"}:
+        ap.error(f"--sections takes data, model and/or encoders, got {args.sections!r}")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     device = torch.device(args.device)
@@ -255,6 +320,8 @@ def main() -> None:
         report["data"] = data_results(args)
     if "model" in sections:
         report.update(batch_size=args.model_batch_size, steps=args.steps, results=model_results(args, device))
+    if "encoders" in sections:
+        report.update(batch_size=args.model_batch_size, steps=args.steps, encoders=encoder_results(args, device))
     print(json.dumps(report, indent=2))
 
 

@@ -5,7 +5,8 @@ Format (what ``admitdiff.models.normalizer`` consumes): a flat ``dict[str, Tenso
 over every step of the selected episodes (successful ones by default). A key whose per-step shape has several
 axes is flattened to D = their product. ``std`` is the population standard deviation (correction 0), computed
 in float64; constant dimensions have ``std == 0`` and ``min == max`` (the normaliser decides how to guard
-them). Image keys get no stats: the encoder scales uint8 by 1/255 itself. For the action, the per-dimension
+them). Image keys (uint8 (C, H, W)) get PER-CHANNEL stats instead, in [0, 1] units (the pixel / 255) over every
+pixel of every step, D = C: the image encoders normalise with their mean and std. For the action, the per-dimension
 stats already give each slice of ``keys.ACTION_SLICES``; :func:`slice_stats` cuts them out.
 """
 
@@ -35,12 +36,20 @@ STAT_NAMES = ("min", "max", "mean", "std")
 def _default_keys(store: EpisodeStore) -> list[str]:
     schema = store.schema or {}
     return [k for k, spec in schema.items()
-            if k not in IMAGE_KEYS and spec["dtype"].startswith(("float", "bfloat"))]
+            if k in IMAGE_KEYS or spec["dtype"].startswith(("float", "bfloat"))]
+
+
+def _as_rows(key: str, x: Tensor) -> Tensor:
+    """One episode's values of ``key`` as float64 rows (N, D): (T, D) for a low-dim key; for an image
+    (T, C, H, W) uint8, every pixel a row of its C channels in [0, 1]."""
+    if key in IMAGE_KEYS:
+        return x.movedim(1, -1).reshape(-1, x.shape[1]).to(torch.float64) / 255.0   # (T*H*W, C)
+    return x.reshape(x.shape[0], -1).to(torch.float64)                               # (T, D)
 
 
 def compute_stats(store: EpisodeStore, stat_keys: Sequence[str] | None = None, *, include_failed: bool = False,
                   episodes: Sequence[int] | None = None, save: bool = True) -> dict[str, Tensor]:
-    """Per-dimension min/max/mean/std of ``stat_keys`` (default: every float per-step key but images).
+    """Per-dimension min/max/mean/std of ``stat_keys`` (default: every float per-step key, and images per channel).
 
     Computed over the successful episodes (``include_failed`` adds the failed ones; ``episodes`` picks an
     explicit list) and, with ``save``, written atomically to ``<root>/stats.safetensors``.
@@ -52,20 +61,21 @@ def compute_stats(store: EpisodeStore, stat_keys: Sequence[str] | None = None, *
     for key in stat_keys:
         if key not in schema:
             raise KeyError(f"key {key!r} is not in the store at {store.root}; available: {sorted(schema)}")
-        if key in IMAGE_KEYS or schema[key]["dtype"] == "uint8":
-            raise ValueError(f"no stats for {key!r}: images are uint8 and scaled by 1/255 in the encoder")
+        if key not in IMAGE_KEYS and not schema[key]["dtype"].startswith(("float", "bfloat")):
+            raise ValueError(f"no stats for {key!r}: not a float key or a camera image ({schema[key]['dtype']})")
     indices = list(episodes) if episodes is not None else store.episode_indices(None if include_failed else True)
     if not indices:
         raise ValueError(f"no episodes to compute stats from in {store.root} (include_failed={include_failed})")
 
     # Streaming accumulation in float64: sum, sum of squares about a shift (the first step, for stability).
     acc: dict[str, dict[str, Tensor]] = {}
-    count = 0
+    count: dict[str, int] = {}   # rows per key (steps; pixels for an image)
+    n_steps = 0
     for index in indices:
         td = store.episode(index, in_memory=False)
-        n_steps = td.batch_size[0]
+        n_steps += td.batch_size[0]
         for key in stat_keys:
-            x = td.get(key).reshape(n_steps, -1).to(torch.float64)   # (T, D)
+            x = _as_rows(key, td.get(key))                        # (N, D)
             if key not in acc:
                 acc[key] = {"shift": x[0].clone(), "sum": torch.zeros_like(x[0]), "sq": torch.zeros_like(x[0]),
                             "min": x.min(0).values, "max": x.max(0).values}
@@ -75,17 +85,17 @@ def compute_stats(store: EpisodeStore, stat_keys: Sequence[str] | None = None, *
             a["sq"] += (d * d).sum(0)
             a["min"] = torch.minimum(a["min"], x.min(0).values)
             a["max"] = torch.maximum(a["max"], x.max(0).values)
-        count += n_steps
+            count[key] = count.get(key, 0) + x.shape[0]
     stats: dict[str, Tensor] = {}
     for key, a in acc.items():
-        mean_d = a["sum"] / count
-        var = (a["sq"] / count - mean_d * mean_d).clamp(min=0.0)
+        mean_d = a["sum"] / count[key]
+        var = (a["sq"] / count[key] - mean_d * mean_d).clamp(min=0.0)
         stats[f"{key}.min"] = a["min"].float()
         stats[f"{key}.max"] = a["max"].float()
         stats[f"{key}.mean"] = (a["shift"] + mean_d).float()
         stats[f"{key}.std"] = var.sqrt().float()
     if save:
-        save_stats(store.root, stats, metadata={"episodes": json.dumps(indices), "num_steps": str(count),
+        save_stats(store.root, stats, metadata={"episodes": json.dumps(indices), "num_steps": str(n_steps),
                                                "keys": json.dumps(stat_keys)})
     return stats
 
@@ -127,7 +137,7 @@ def load_stats(root: str | os.PathLike, stat_keys: Sequence[str] | None = None) 
 def stats_problem(store: EpisodeStore) -> str | None:
     """Why ``<root>/stats.safetensors`` is not the default stats of the store as it is now, or None if it is.
 
-    "Default" = what :func:`compute_stats` writes with its defaults: every float key but images, over the
+    "Default" = what :func:`compute_stats` writes with its defaults: every float key and image, over the
     successful episodes. The file records its episodes and keys in its metadata; a file without them (saved by
     :func:`save_stats` alone) counts as current unless it is older than the manifest."""
     path = store.root / STATS_FILE

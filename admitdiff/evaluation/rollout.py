@@ -341,8 +341,12 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
              video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
              num_steps: int | None = None, max_seconds: float | None = None, backend: str = "local",
              address: str | None = None, split: str = "dev", dp_inference: str | None = None,
-             execute_points: int | None = None, blend_points: int = 0, ensemble: float | None = None) -> dict:
+             execute_points: int | None = None, blend_points: int = 0, ensemble: float | None = None,
+             device: str = "cpu") -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
+    ``device``: where the policy runs (``"cuda"``: its batched forward passes on the GPU; the physics stays on
+    the CPU workers; the sampler noise is drawn on the CPU either way, so both give the same episodes up to
+    floating point).
     ``max_seconds``: the episodes' time limit (s; default the task's ``episode_seconds``). ``backend``,
     ``address``: see :func:`run_episodes`; ``split``: the evaluation seeds' set (:func:`evaluation_seeds`).
     ``num_steps`` / ``dp_inference``: sample a DDPM policy (DP) with that many steps / ``"ancestral"`` or
@@ -359,7 +363,9 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     if video and keys.is_robosuite(task):
         raise UserError(f"video: {task} runs without cameras here (robosuite tasks are low-dimensional)")
     policy_dir = Path(policy_dir)
+    torch_device = _policy_device(device, backend)
     policy, export_cfg, (env_cams, image_size) = _load_checked(task, policy_dir, video)
+    policy = policy.to(torch_device)
     if dp_inference is not None:
         if policy.config.sampler != "ddpm":
             raise UserError(f"--dp-inference: {policy_dir} samples with {policy.config.sampler!r}, not DDPM")
@@ -406,11 +412,29 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         "execution": {"execute_points": ta, "export_action_horizon": export_cfg.get("policy_config", {}).get("action_horizon"), **chunk_options},
         "sampler": {"kind": policy.config.sampler, "num_steps": num_steps,
                     "ddpm": dataclasses.asdict(policy.config.ddpm)},
-        "policy_batch": n_envs if backend == "local" else 1,
+        "policy_batch": n_envs if backend == "local" else 1, "device": str(torch_device),
+        "device_name": torch.cuda.get_device_name(torch_device) if torch_device.type == "cuda" else "cpu",
         "latency": "wall time of one batched forward pass over the workers' observations" if backend == "local"
         else "wall time of one forward pass on a Ray worker (its own env's observation)",
         "policy_config": export_cfg, "torch": torch.__version__})
     return summary
+
+
+def _policy_device(device: str, backend: str) -> torch.device:
+    """``--device`` checked: a device torch knows and has here; a GPU only with the local backend. ``"auto"``: the
+    GPU when there is one and the backend is local, else the CPU."""
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() and backend == "local" else "cpu"
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise UserError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:1, ...)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UserError(f"--device {device}: no CUDA device here (torch.cuda.is_available() is False)")
+    if dev.type != "cpu" and backend != "local":
+        raise UserError(f"--device {device}: the {backend} backend runs one policy copy per worker on its CPU; "
+                        "use --backend local for GPU inference")
+    return dev
 
 
 def probe_seconds(task: str) -> float:

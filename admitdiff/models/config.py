@@ -67,17 +67,35 @@ def _check_choice(name: str, value: Any, choices: tuple) -> None:
 
 @dataclass
 class EncoderConfig:
-    """Observation encoders: one ResNet-18 per camera (512 features each) + a 3-layer MLP for low-dim obs."""
+    """Observation encoders: one GroupNorm ResNet per camera + a 3-layer MLP for the low-dim obs.
 
-    image_shape: tuple[int, int, int] = (3, 96, 96)   # stored camera image (C, H, W), uint8
-    crop_shape: tuple[int, int] = (84, 84)            # random crop in training, center crop in eval
+    Args:
+        image_shape: stored camera image (C, H, W), uint8.
+        crop_shape: (h, w) of the random crop in training (Diffusion Policy's augmentation), center crop in eval.
+        widths, blocks: channels and BasicBlocks per ResNet stage; (64, 128, 256, 512) x (2, 2, 2, 2) is the
+            paper's ResNet-18 (the default and the ``full`` preset). The CPU presets use a narrower one
+            (``admitdiff.pipeline.VISION_CPU_ENCODER``, chosen by ``tools/bench_train.py --sections encoders``).
+        pool: ``avg`` (global average pooling, widths[-1] features) or ``spatial_softmax`` (Diffusion Policy's
+            keypoint head: ``num_keypoints`` (x, y) expectations, then a linear layer to ``image_feature_dim``).
+        lowdim_hidden_dim, lowdim_feature_dim: the low-dim MLP's hidden and output widths.
+        channels_per_group: GroupNorm(C // g, C) replaces BatchNorm2d(C).
+    """
+
+    image_shape: tuple[int, int, int] = (3, 96, 96)
+    crop_shape: tuple[int, int] = (84, 84)
+    widths: tuple[int, ...] = (64, 128, 256, 512)
+    blocks: tuple[int, ...] = (2, 2, 2, 2)
+    pool: Literal["avg", "spatial_softmax"] = "spatial_softmax"
+    num_keypoints: int = 32
+    image_feature_dim: int = 64
     lowdim_hidden_dim: int = 256
-    lowdim_feature_dim: int = 128                     # output of the low-dim MLP
-    channels_per_group: int = 16                      # GroupNorm(C // 16, C) replaces BatchNorm2d(C)
+    lowdim_feature_dim: int = 128
+    channels_per_group: int = 16
 
     def __post_init__(self) -> None:
         self.image_shape = tuple(self.image_shape)
         self.crop_shape = tuple(self.crop_shape)
+        self.widths, self.blocks = tuple(self.widths), tuple(self.blocks)
         if len(self.image_shape) != 3:
             raise ValueError(f"encoder.image_shape must be (C, H, W), got {self.image_shape}")
         for i, v in enumerate(self.image_shape):
@@ -88,9 +106,16 @@ class EncoderConfig:
             _check_pos_int(f"encoder.crop_shape[{i}]", c)
             if c > full:
                 raise ValueError(f"encoder.crop_shape[{i}]={c} exceeds image_shape[{i + 1}]={full}")
-        _check_pos_int("encoder.lowdim_hidden_dim", self.lowdim_hidden_dim)
-        _check_pos_int("encoder.lowdim_feature_dim", self.lowdim_feature_dim)
-        _check_pos_int("encoder.channels_per_group", self.channels_per_group)
+        if not self.widths or len(self.widths) != len(self.blocks):
+            raise ValueError(f"encoder.widths and encoder.blocks must be non-empty and of one length, got "
+                             f"{list(self.widths)} and {list(self.blocks)}")
+        for name in ("widths", "blocks"):
+            for i, v in enumerate(getattr(self, name)):
+                _check_pos_int(f"encoder.{name}[{i}]", v)
+        _check_choice("encoder.pool", self.pool, ("avg", "spatial_softmax"))
+        for name in ("num_keypoints", "image_feature_dim", "lowdim_hidden_dim", "lowdim_feature_dim",
+                     "channels_per_group"):
+            _check_pos_int(f"encoder.{name}", getattr(self, name))
 
 
 @dataclass
@@ -343,6 +368,10 @@ class PolicyConfig:
         for k, d in self.lowdim_dims.items():
             spec[k] = (WRENCH_DIM,) if k == keys.WRENCH else (d,)   # the store holds the full wrench
         return spec
+
+    def image_channels(self) -> dict[str, int]:
+        """Camera keys -> channels C: the keys whose channel mean / std the image encoders take from the stats."""
+        return {k: self.encoder.image_shape[0] for k in self.camera_keys}
 
     def normalized_dims(self) -> dict[str, int]:
         """Keys min-max normalized to [-1, 1]: the action and every low-dimensional observation."""

@@ -22,12 +22,16 @@ import torch
 from torch import Tensor, nn
 
 
-def unit_stats(dims: Mapping[str, int]) -> dict[str, Tensor]:
+def unit_stats(dims: Mapping[str, int], image_channels: Mapping[str, int] | None = None) -> dict[str, Tensor]:
     """Stats of range [-1, 1] for each key (``dims``: key -> dim, e.g. ``PolicyConfig.normalized_dims()``):
-    the normalizer is then the identity. For benchmarks and tests with synthetic data."""
+    the normalizer is then the identity; with ``image_channels`` (camera key -> C, ``PolicyConfig.image_channels()``)
+    channel mean 0 and std 1, so the image encoders see the pixels / 255 as they are. For benchmarks and tests
+    with synthetic data."""
     out: dict[str, Tensor] = {}
     for k, d in dims.items():
         out[f"{k}.min"], out[f"{k}.max"] = -torch.ones(int(d)), torch.ones(int(d))
+    for k, c in (image_channels or {}).items():
+        out[f"{k}.mean"], out[f"{k}.std"] = torch.zeros(int(c)), torch.ones(int(c))
     return out
 
 

@@ -100,8 +100,10 @@ class AdmitDiffPolicy(nn.Module):
         return next(self.parameters()).device
 
     def set_stats(self, stats: Mapping[str, Tensor]) -> None:
-        """Fit the normalizer from the store's stats (flat keys "{key}.min" / "{key}.max")."""
+        """Fit the normalizer from the store's stats (flat keys "{key}.min" / "{key}.max") and, with cameras, the
+        image encoders' channel mean / std ("{camera_key}.mean" / ".std")."""
         self.normalizer.load_stats(stats)
+        self.net.encoder.set_stats(stats)
 
     def num_network_evaluations(self, num_steps: int | None = None) -> int:
         """Noise-network evaluations per predicted chunk."""

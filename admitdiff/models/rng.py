@@ -85,18 +85,27 @@ def _draw(fn: Callable[[tuple[int, ...], torch.Generator | None], Tensor], shape
     return fn(full, generator.generator).narrow(dim, generator.rank * n, n)
 
 
+def _on(draw: Callable[..., Tensor], device) -> Callable[[tuple[int, ...], torch.Generator | None], Tensor]:
+    """``draw(shape, generator=g, device=...)`` made on the GENERATOR's device and then moved to ``device``: the
+    evaluation's per-episode CPU generators give the same noise whether the policy runs on the CPU or a GPU."""
+    def fn(s: tuple[int, ...], g: torch.Generator | None) -> Tensor:
+        x = draw(s, generator=g, device=g.device if g is not None else device)
+        return x if device is None else x.to(device)
+    return fn
+
+
 def randn(shape: Sequence[int], generator: Generator = None, *, dim: int = 0, device=None,
           dtype: torch.dtype | None = None) -> Tensor:
     """Standard normal draws of ``shape`` (``shape[dim]`` per-sample, see :func:`_draw`)."""
-    return _draw(lambda s, g: torch.randn(s, generator=g, device=device, dtype=dtype), shape, generator, dim)
+    return _draw(_on(lambda s, **kw: torch.randn(s, dtype=dtype, **kw), device), shape, generator, dim)
 
 
 def rand(shape: Sequence[int], generator: Generator = None, *, dim: int = 0, device=None) -> Tensor:
     """Uniform [0, 1) draws of ``shape`` (``shape[dim]`` per-sample)."""
-    return _draw(lambda s, g: torch.rand(s, generator=g, device=device), shape, generator, dim)
+    return _draw(_on(lambda s, **kw: torch.rand(s, **kw), device), shape, generator, dim)
 
 
 def randint(low: int, high: int, shape: Sequence[int], generator: Generator = None, *, dim: int = 0,
             device=None) -> Tensor:
     """Integers uniform in [low, high) of ``shape`` (``shape[dim]`` per-sample), int64."""
-    return _draw(lambda s, g: torch.randint(low, high, s, generator=g, device=device), shape, generator, dim)
+    return _draw(_on(lambda s, **kw: torch.randint(low, high, s, **kw), device), shape, generator, dim)
