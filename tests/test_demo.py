@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 pytestmark = [pytest.mark.slow, pytest.mark.mujoco]
 
@@ -19,8 +20,22 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
     for method in ("dp", "cp", "admitdiff_wo_fc", "admitdiff"):
         summary = json.loads((out / "results" / f"drawer_{method}" / "summary.json").read_text())
         assert summary["trials"] == 2 and summary["method"] == method
+    # the visuomotor setting (the default): every run observes the drawer's global camera and the proprioception
+    # (AdmitDiff also the wrench), no object state; its image encoder carries the store's channel stats
+    from safetensors.torch import load_file
+
+    from admitdiff.data.stats import load_stats
+
+    stats = load_stats(out / "data" / "drawer")
     for run in ("admitdiff_teacher", "admitdiff_student", "dp", "cp_teacher", "cp_student"):
-        assert (out / "runs" / "drawer" / run / "export" / "model.safetensors").is_file()
+        export = out / "runs" / "drawer" / run / "export"
+        cfg = json.loads((export / "config.json").read_text())
+        want = {"image_global", "ee_pos", "ee_rot6d", "fingers"} | ({"wrench"} if run.startswith("admitdiff") else set())
+        assert set(cfg["obs_spec"]) == want and cfg["policy_config"]["cameras"] == ["global"], (run, cfg["obs_spec"])
+        weights = load_file(export / "model.safetensors")
+        for s in ("mean", "std"):
+            name = next(k for k in weights if k.endswith(f"images.image_global.image_{s}"))
+            assert torch.allclose(weights[name], stats[f"image_global.{s}"].clamp(min=1 / 255)), (run, s)
     # DP is evaluated with the study's sampler, DDIM with 16 steps, on the network trained as DDPM
     dp_meta = json.loads((out / "results" / "drawer_dp" / "meta.json").read_text())
     assert dp_meta["sampler"]["kind"] == "ddpm" and dp_meta["sampler"]["num_steps"] == 16
@@ -45,8 +60,8 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
 
     shutil.rmtree(out / "results" / "drawer_admitdiff")
     md = tmp_path / "docs" / "results.md"
-    repro = subprocess.run([sys.executable, "tools/reproduce.py", "--preset", "smoke", "--tasks", "drawer", "--out",
-                            str(out), "--stages", "eval", "--results-md", str(md)],
+    repro = subprocess.run([sys.executable, "tools/reproduce.py", "--preset", "smoke", "--vision", "--tasks", "drawer",
+                            "--out", str(out), "--stages", "eval", "--results-md", str(md)],
                            capture_output=True, text=True, timeout=600, cwd=Path(__file__).parents[1])
     assert repro.returncode == 0, repro.stderr[-4000:]
     assert "evaluating admitdiff " in repro.stdout and "evaluating dp" not in repro.stdout
@@ -60,30 +75,24 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
     # block of them that the check recomputes
     from admitdiff.evaluation import published
 
-    pub = md.parent / "results" / "smoke"
+    pub = md.parent / "results" / "smoke_vision"
     assert sorted(p.name for p in pub.iterdir()) == [f"drawer_{m}" for m in ("admitdiff", "admitdiff_wo_fc", "cp", "dp")]
-    assert published.blocks(md) == ["results/smoke"] and published.check(md) == []
+    assert published.blocks(md) == ["results/smoke_vision"] and published.check(md) == []
 
 
-def test_reproduce_vision_smoke_trains_and_evaluates_on_camera_images(tmp_path):
-    """``tools/reproduce.py --vision``: demonstrations with images, policies with ResNet-18 camera encoders,
-    evaluation rendering the cameras; a low-dimensional store in the same folder is refused, by name."""
-    from pathlib import Path
-
-    repo = Path(__file__).parents[1]
-    out, md = tmp_path / "vision", tmp_path / "results_vision.md"
-    cmd = [sys.executable, "tools/reproduce.py", "--preset", "smoke", "--vision", "--tasks", "drawer", "--out", str(out),
-           "--results-md", str(md)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, cwd=repo)
+def test_demo_lowdim_smoke_observes_object_state_and_a_vision_study_refuses_its_store(tmp_path):
+    """``admitdiff demo --obs lowdim``: the cheaper setting, the simulator's object state instead of images; a
+    vision demo pointed at its folder is refused, naming the missing images."""
+    out = tmp_path / "low"
+    cmd = [sys.executable, "-m", "admitdiff.cli", "demo", "--preset", "smoke", "--out", str(out)]
+    res = subprocess.run(cmd + ["--obs", "lowdim"], capture_output=True, text=True, timeout=1200)
     assert res.returncode == 0, res.stderr[-4000:]
+    assert "observations lowdim" in res.stdout
     cfg = json.loads((out / "runs" / "drawer" / "admitdiff_student" / "export" / "config.json").read_text())
-    assert cfg["policy_config"]["cameras"] and "image_global" in cfg["obs_spec"] and "object_state" not in cfg["obs_spec"]
+    assert cfg["policy_config"]["cameras"] == [] and "object_state" in cfg["obs_spec"]
+    assert not any(k.startswith("image_") for k in cfg["obs_spec"])
     for method in ("dp", "cp", "admitdiff_wo_fc", "admitdiff"):
         assert json.loads((out / "results" / f"drawer_{method}" / "summary.json").read_text())["trials"] == 2
-    assert "## Success rate" in md.read_text()
-    low = tmp_path / "low"
-    subprocess.run([sys.executable, "-m", "admitdiff.cli", "collect", "--task", "drawer", "--episodes", "1", "--out",
-                    str(low / "data" / "drawer")], capture_output=True, text=True, timeout=600, check=True)
-    bad = subprocess.run(cmd[:-4] + ["--out", str(low), "--results-md", str(md)], capture_output=True, text=True,
-                         timeout=600, cwd=repo)
-    assert bad.returncode != 0 and "has no ['image_global'] images" in bad.stderr
+    bad = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "has no ['image_global'] images" in bad.stderr
+    assert "--obs lowdim" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

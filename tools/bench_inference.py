@@ -1,6 +1,7 @@
 """Inference latency of the policy facade (``predict_chunk``: encoder + sampler), batch 1, CPU, as JSON.
 
     python tools/bench_inference.py [--repeats 20] [--threads 1] [--teacher-steps 100] [--down-dims 256,512,1024]
+                                    [--encoder resnet18|cpu]
 
 Paper-size networks by default (DP U-Net 256/512/1024, ResNet-18 per camera); ``--down-dims 64,128,256``
 measures the ``full`` preset's CPU-sized U-Net. Random weights (latency does not depend on them). Two
@@ -10,7 +11,8 @@ evaluations), the CTM student (1 evaluation) and DP (DDPM, 100 evaluations).
 
 Prints {"device", "threads", "results": {mode: {sampler: {"p50_ms", "p90_ms", "evaluations"}}},
 "targets": {...}} where the targets (student < 10 ms low-dim, < 50 ms vision, student >= 30x faster than
-the teacher) are evaluated from the measured numbers.
+the teacher; issue 19's >= 10x with the CPU encoder, ``--encoder cpu --down-dims 32,64,128`` = the demo preset's
+networks) are evaluated from the measured numbers.
 """
 
 from __future__ import annotations
@@ -61,7 +63,14 @@ def main() -> None:
     ap.add_argument("--modes", default="lowdim,vision")
     ap.add_argument("--device", default="cpu", help="cpu (the reported targets) or cuda")
     ap.add_argument("--down-dims", default="256,512,1024", help="U-Net channels per level (paper: 256,512,1024)")
+    ap.add_argument("--encoder", choices=["resnet18", "cpu"], default="resnet18",
+                    help="vision: the paper's ResNet-18 per camera, or the CPU presets' encoder "
+                         "(admitdiff.pipeline.VISION_CPU_ENCODER)")
     args = ap.parse_args()
+    from admitdiff.models import EncoderConfig
+    from admitdiff.pipeline import VISION_CPU_ENCODER
+
+    encoder = EncoderConfig(**(VISION_CPU_ENCODER if args.encoder == "cpu" else {}))
     down_dims = tuple(int(x) for x in args.down_dims.split(","))
     device = torch.device(args.device)
     torch.set_num_threads(args.threads)
@@ -75,7 +84,7 @@ def main() -> None:
                          ("dp", dict(method="dp"))):
             unet = UNetConfig(down_dims=down_dims, multi_level_fusion=name != "dp", multi_head=name != "dp")
             cfg = PolicyConfig(**modes[mode], **kw, edm=EDMConfig(num_steps=args.teacher_steps), ddpm=DDPMConfig(),
-                               unet=unet)
+                               unet=unet, encoder=encoder)
             policy = AdmitDiffPolicy(cfg).eval()
             policy.set_stats(unit_stats(cfg.normalized_dims(), cfg.image_channels()))
             policy = policy.to(device)
@@ -93,8 +102,11 @@ def main() -> None:
         speedup = r["teacher"]["p50_ms"] / r["student"]["p50_ms"]
         targets[f"{mode}_student_speedup_vs_teacher"] = round(speedup, 1)
         targets[f"{mode}_student_at_least_30x_faster"] = speedup >= 30.0
+        targets[f"{mode}_student_at_least_10x_faster"] = speedup >= 10.0
     print(json.dumps({"device": str(device), "cpu": platform.processor() or platform.machine(), "threads": args.threads,
-                      "unet_down_dims": list(down_dims), "torch": torch.__version__, "results": results, "targets": targets}, indent=2))
+                      "unet_down_dims": list(down_dims), "encoder": args.encoder,
+                      "encoder_config": {k: list(v) if isinstance(v, tuple) else v
+                                         for k, v in vars(encoder).items()}, "torch": torch.__version__, "results": results, "targets": targets}, indent=2))
 
 
 if __name__ == "__main__":
