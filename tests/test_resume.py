@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -164,3 +165,31 @@ def test_an_evaluation_finished_after_the_plan_is_not_run_again(tmp_path):
     # the same cell on the dev split is not complete: without an export it cannot run
     assert not _run_stage("eval", "drawer", "dp", PRESETS["smoke"], tmp_path, res, logs.append, True, split="dev")
     assert "has no export" in logs[-1]
+
+
+_TWO_FITS = """
+import json, sys
+from admitdiff.training.cli import cli_main
+from admitdiff.training.resume import read_tracking
+exp, a, b = sys.argv[1:4]
+cli_main(["fit", "-c", exp, "--run_dir", a, "--trainer.max_steps", "3"])
+cli_main(["fit", "-c", exp, "--run_dir", b, "--trainer.max_steps", "3"])
+cli_main(["fit", "-c", exp, "--run_dir", a, "--trainer.max_steps", "5", "--ckpt_path", "last"])
+print(json.dumps([list(read_tracking(a).values()), list(read_tracking(b).values())]))
+"""
+
+
+@pytest.mark.slow
+def test_fits_in_one_process_each_get_their_own_wandb_run(store_root, tmp_path):
+    """``admitdiff demo`` trains its five runs in one process: each must log into its own wandb run (wandb reuses
+    a run left open by an earlier ``wandb.init`` in the process), and a resumed one into its first run."""
+    exp, a, b = _experiment(tmp_path, store_root), tmp_path / "a", tmp_path / "b"
+    res = subprocess.run([sys.executable, "-c", _TWO_FITS, str(exp), str(a), str(b)], cwd=tmp_path, env=_env(),
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    (id_a,), (id_b,) = json.loads(res.stdout.strip().splitlines()[-1])
+    assert id_a != id_b
+    runs_a = sorted(p.name for p in (a / "wandb").glob("offline-run-*"))
+    runs_b = sorted(p.name for p in (b / "wandb").glob("offline-run-*"))
+    assert len(runs_a) == 2 and all(r.endswith(f"-{id_a}") for r in runs_a), runs_a     # first fit + its resume
+    assert len(runs_b) == 1 and runs_b[0].endswith(f"-{id_b}"), runs_b

@@ -239,9 +239,12 @@ def test_export_round_trip_is_bit_identical(kw, datamodule, tmp_path):
     torch.manual_seed(0)
     cfg = tiny_config(**kw)
     policy = AdmitDiffPolicy(cfg)
-    policy.set_stats(datamodule.stats)
+    stats = dict(datamodule.stats)    # a camera's channel stats too (the synthetic store has no images)
+    for k, c in cfg.image_channels().items():
+        stats[f"{k}.mean"], stats[f"{k}.std"] = torch.tensor([0.4, 0.5, 0.6])[:c], torch.tensor([0.2, 0.1, 0.3])[:c]
+    policy.set_stats(stats)
     policy.eval()
-    out = export_policy(policy, datamodule.stats, tmp_path / "export")
+    out = export_policy(policy, stats, tmp_path / "export")
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "manifest.json", "model.safetensors",
                                                      "stats.safetensors"]
     meta = read_export_config(out)
@@ -256,6 +259,8 @@ def test_export_round_trip_is_bit_identical(kw, datamodule, tmp_path):
     b = loaded.predict_chunk(obs, torch.Generator().manual_seed(7))
     assert torch.equal(a, b)
     assert loaded.config == policy.config
+    for k in cfg.camera_keys:   # the image normalisation travels in the export
+        assert torch.equal(loaded.net.encoder.images[k].image_std, stats[f"{k}.std"])
 
 
 def test_check_compatible_names_the_mismatch(datamodule, tmp_path):

@@ -170,6 +170,7 @@ def cli_main(args: list[str] | None = None, run: bool = True) -> AdmitDiffCLI:
     saved = sys.argv
     if args is not None:
         sys.argv = saved[:1]
+    wandb_before = _active_wandb_run()
     try:
         return AdmitDiffCLI(
             model_class=PolicyModule, datamodule_class=WindowDataModule, subclass_mode_model=True,
@@ -181,6 +182,22 @@ def cli_main(args: list[str] | None = None, run: bool = True) -> AdmitDiffCLI:
         raise UserError(f"{one_line(e)} (see admitdiff {args[0] if args else 'fit'} --help)") from e
     finally:
         sys.argv = saved
+        if run:
+            _finish_wandb_run(wandb_before)
+
+
+def _active_wandb_run():
+    wandb = sys.modules.get("wandb")   # never imported here: only a run that used it has one
+    return getattr(wandb, "run", None) if wandb is not None else None
+
+
+def _finish_wandb_run(before) -> None:
+    """Close the wandb run this call started. wandb keeps one run per process and a later ``wandb.init`` (the
+    next training of ``admitdiff demo``, which trains its five runs in one process) would otherwise REUSE it:
+    every run of a study logged into the first one's run and recorded its id for resuming."""
+    run = _active_wandb_run()
+    if run is not None and run is not before:
+        sys.modules["wandb"].finish()
 
 
 def fit_main(args: list[str] | None = None) -> AdmitDiffCLI:
