@@ -56,8 +56,16 @@ def _assert_round_trip(src: EpisodeStore, back: EpisodeStore) -> None:
                 assert (x.double() - y.double()).abs().max().item() <= 1e-6, key
     stats_a, stats_b = load_stats(src.root), load_stats(back.root)
     assert stats_a.keys() == stats_b.keys()
+    images = {k for k in src.schema if k.startswith("image_")}
     for name in stats_a:
-        torch.testing.assert_close(stats_b[name], stats_a[name], atol=1e-6, rtol=0)
+        key, stat = name.rsplit(".", 1)
+        if key not in images:
+            torch.testing.assert_close(stats_b[name], stats_a[name], atol=1e-6, rtol=0)
+        elif stat in ("mean", "std"):
+            # the mp4 is lossy: PSNR > 35 dB bounds the RMS pixel error by 10^(-35/20) (in [0, 1] units), and
+            # the channel mean and std of the decoded frames cannot move by more than that RMS error
+            # (Cauchy-Schwarz; the triangle inequality on the centred pixels); min / max have no such bound
+            torch.testing.assert_close(stats_b[name], stats_a[name], atol=10 ** (-35 / 20), rtol=0)
 
 
 @pytest.mark.parametrize("images", [False, True], ids=["lowdim", "images"])
