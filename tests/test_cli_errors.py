@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 
 from admitdiff import cli
@@ -73,7 +74,14 @@ CASES = {
     "report of an empty folder": (["report", "{tmp}/empty", "--out", "{tmp}/rep"], ["empty", "no evaluation results"],
                                   ["rep"]),
     "negative seed": (["collect", "--task", "drawer", "--seed", "-1", "--out", "{tmp}/store"], ["--seed"], ["store"]),
+    "unknown device": (["eval", "--task", "drawer", "--policy", "{tmp}/p", "--device", "banana", "--out", "{tmp}/res"],
+                       ["--device", "banana"], ["res"]),
+    "a GPU with the Ray backend": (["eval", "--task", "drawer", "--policy", "{tmp}/p", "--device", "cuda:0", "--backend",
+                                    "ray", "--out", "{tmp}/res"], ["--device cuda:0", "--backend local"], ["res"]),
 }
+if not torch.cuda.is_available():
+    CASES["cuda without a GPU"] = (["eval", "--task", "drawer", "--policy", "{tmp}/p", "--device", "cuda", "--out",
+                                    "{tmp}/res"], ["--device cuda", "no CUDA device"], ["res"])
 
 
 @pytest.mark.parametrize("case", sorted(CASES))

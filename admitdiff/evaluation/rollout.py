@@ -429,11 +429,11 @@ def _policy_device(device: str, backend: str) -> torch.device:
         dev = torch.device(device)
     except RuntimeError:
         raise UserError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:1, ...)") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise UserError(f"--device {device}: no CUDA device here (torch.cuda.is_available() is False)")
     if dev.type != "cpu" and backend != "local":
         raise UserError(f"--device {device}: the {backend} backend runs one policy copy per worker on its CPU; "
                         "use --backend local for GPU inference")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UserError(f"--device {device}: no CUDA device here (torch.cuda.is_available() is False)")
     return dev
 
 
