@@ -15,8 +15,8 @@ from __future__ import annotations
 from typing import Mapping
 
 import torch
-from torchvision.models.resnet import BasicBlock
 from torch import Tensor, nn
+from torchvision.models.resnet import BasicBlock
 
 from admitdiff.models import rng
 from admitdiff.models.config import EncoderConfig, PolicyConfig
