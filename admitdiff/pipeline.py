@@ -49,7 +49,7 @@ EVALS = {
 # The CPU presets' image encoder (tools/bench_train.py --sections encoders, docs/results.md "Choosing the CPU image
 # encoder"): a 3-stage ResNet of one BasicBlock per stage, widths 16-32-64 (86k parameters per camera, ResNet-18
 # has 11.2M), on the 84 px crops of the 96 px images, spatial-softmax head. One teacher training step at batch 64
-# with the drawer's camera: 3.3 ms per sample vs 33.8 for ResNet-18 on this 2-core CPU (10x).
+# with the drawer's camera: 4.7 ms per sample vs 45.3 for ResNet-18 on this 2-core CPU (9.6x, one run).
 VISION_CPU_ENCODER = {"widths": (16, 32, 64), "blocks": (1, 1, 1)}
 
 
@@ -167,8 +167,9 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
                  p + "encoder.lowdim_feature_dim", str(preset.lowdim_feature_dim)]
         if preset.low_dim:
             args += [p + "cameras", "[]"]
-        for name, value in preset.vision_encoder.items() if not preset.low_dim else ():
-            args += [p + "encoder." + name, json.dumps(list(value) if isinstance(value, tuple) else value)]
+        else:
+            for name, value in preset.vision_encoder.items():
+                args += [p + "encoder." + name, json.dumps(list(value) if isinstance(value, tuple) else value)]
     else:
         args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export"),
                  "--model.init_args.ctm.sample_sigmas", json.dumps(list(preset.student_sample_sigmas))]

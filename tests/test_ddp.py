@@ -255,3 +255,15 @@ def test_cli_ddp_fit_exports_once_resumes_and_refuses_another_world_size(store_r
     assert lines[-1].startswith("admitdiff fit: error: ") and "trained on 2 processes" in lines[-1] \
         and "this fit runs 1" in lines[-1], lines[-1]
     assert checkpoint_step(ckpt) == 6
+
+
+def test_per_row_cpu_generators_draw_the_same_noise_for_any_target_device():
+    """The evaluation's per-episode generators are CPU generators; a policy on another device gets the CPU draws
+    moved there (``meta`` stands in for a GPU here; for CUDA torch refuses a CPU generator, which is why the
+    draw is made on the generator's device)."""
+    gens = lambda: [torch.Generator().manual_seed(s) for s in (3, 4)]    # noqa: E731
+    want = torch.stack([torch.randn(5, 2, generator=g) for g in gens()])
+    torch.testing.assert_close(rng.randn((2, 5, 2), gens()), want, rtol=0, atol=0)
+    torch.testing.assert_close(rng.randn((2, 5, 2), gens(), device="cpu"), want, rtol=0, atol=0)
+    moved = rng.randn((2, 5, 2), gens(), device="meta")
+    assert moved.device.type == "meta" and moved.shape == (2, 5, 2)

@@ -163,6 +163,7 @@ class RunResults:
         self.problems: list[str] = []
         self.meta: dict = {}
         self.rows: list[dict] = []
+        self._summary: dict | None = None
         meta = self.root / "meta.json"
         if meta.is_file():
             try:
@@ -196,8 +197,6 @@ class RunResults:
         if self._summary is None:
             self._summary = summarize(self.rows)
         return self._summary
-
-    _summary: dict | None = None
 
     def traces(self) -> dict[int, dict[str, np.ndarray]]:
         out = {}

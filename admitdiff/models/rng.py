@@ -69,43 +69,41 @@ class GlobalBatchRNG:
 Generator = Union[torch.Generator, GlobalBatchRNG, Sequence[torch.Generator], None]
 
 
-def _draw(fn: Callable[[tuple[int, ...], torch.Generator | None], Tensor], shape: Sequence[int],
-          generator: Generator, dim: int) -> Tensor:
-    """``fn(shape, generator)``; for a :class:`GlobalBatchRNG`, ``fn`` of the global shape (``shape[dim]`` x
-    world_size) narrowed to this rank's ``shape[dim]`` entries. The one place the global batch is sliced."""
+def _draw(fn: Callable[..., Tensor], shape: Sequence[int], generator: Generator, dim: int, device) -> Tensor:
+    """``fn(shape, generator=g, device=...)`` drawn on the GENERATOR's device (``device`` without one) and moved to
+    ``device`` once: the evaluation's per-episode CPU generators give the same noise whether the policy runs on the
+    CPU or a GPU. For a :class:`GlobalBatchRNG`, ``fn`` of the global shape (``shape[dim]`` x world_size) narrowed
+    to this rank's ``shape[dim]`` entries: the one place the global batch is sliced."""
     shape = tuple(int(s) for s in shape)
+
+    def draw(s: tuple[int, ...], g: torch.Generator | None) -> Tensor:
+        return fn(s, generator=g, device=g.device if g is not None else device)
+
     if isinstance(generator, (list, tuple)):
         if dim != 0 or len(generator) != shape[0]:
             raise ValueError(f"{len(generator)} per-row generators for shape {shape} (rows along dim {dim})")
-        return torch.stack([fn(shape[1:], g) for g in generator])
-    if not isinstance(generator, GlobalBatchRNG):
-        return fn(shape, generator)
-    n = shape[dim]
-    full = shape[:dim] + (n * generator.world_size,) + shape[dim + 1:]
-    return fn(full, generator.generator).narrow(dim, generator.rank * n, n)
-
-
-def _on(draw: Callable[..., Tensor], device) -> Callable[[tuple[int, ...], torch.Generator | None], Tensor]:
-    """``draw(shape, generator=g, device=...)`` made on the GENERATOR's device and then moved to ``device``: the
-    evaluation's per-episode CPU generators give the same noise whether the policy runs on the CPU or a GPU."""
-    def fn(s: tuple[int, ...], g: torch.Generator | None) -> Tensor:
-        x = draw(s, generator=g, device=g.device if g is not None else device)
-        return x if device is None else x.to(device)
-    return fn
+        x = torch.stack([draw(shape[1:], g) for g in generator])
+    elif not isinstance(generator, GlobalBatchRNG):
+        x = draw(shape, generator)
+    else:
+        n = shape[dim]
+        full = shape[:dim] + (n * generator.world_size,) + shape[dim + 1:]
+        x = draw(full, generator.generator).narrow(dim, generator.rank * n, n)
+    return x if device is None else x.to(device)
 
 
 def randn(shape: Sequence[int], generator: Generator = None, *, dim: int = 0, device=None,
           dtype: torch.dtype | None = None) -> Tensor:
     """Standard normal draws of ``shape`` (``shape[dim]`` per-sample, see :func:`_draw`)."""
-    return _draw(_on(lambda s, **kw: torch.randn(s, dtype=dtype, **kw), device), shape, generator, dim)
+    return _draw(lambda s, **kw: torch.randn(s, dtype=dtype, **kw), shape, generator, dim, device)
 
 
 def rand(shape: Sequence[int], generator: Generator = None, *, dim: int = 0, device=None) -> Tensor:
     """Uniform [0, 1) draws of ``shape`` (``shape[dim]`` per-sample)."""
-    return _draw(_on(lambda s, **kw: torch.rand(s, **kw), device), shape, generator, dim)
+    return _draw(lambda s, **kw: torch.rand(s, **kw), shape, generator, dim, device)
 
 
 def randint(low: int, high: int, shape: Sequence[int], generator: Generator = None, *, dim: int = 0,
             device=None) -> Tensor:
     """Integers uniform in [low, high) of ``shape`` (``shape[dim]`` per-sample), int64."""
-    return _draw(_on(lambda s, **kw: torch.randint(low, high, s, **kw), device), shape, generator, dim)
+    return _draw(lambda s, **kw: torch.randint(low, high, s, **kw), shape, generator, dim, device)
