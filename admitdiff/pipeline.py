@@ -37,6 +37,8 @@ TRAININGS = {
     "cp_teacher": ("cp_teacher", None),
     "cp_student": ("cp_student", "cp_teacher"),
 }
+# the teachers whose intermediate checkpoints the budget curve distils (success against teacher steps)
+CURVE_TEACHERS = ("admitdiff_teacher", "cp_teacher")
 # evaluation cells: method -> (training run whose export is evaluated, execution mode)
 EVALS = {
     "dp": ("dp", "position"),
@@ -93,6 +95,9 @@ class Preset:
     logger: str = "wandb"            # wandb (offline) | csv | tensorboard
     # intermediate sigmas of the students' sampling chain (CTMConfig.sample_sigmas); () = the paper's one step
     student_sample_sigmas: tuple[float, ...] = ()
+    # keep the teachers' checkpoint every this many steps (<run_dir>/checkpoints/step=N.ckpt; None: only the
+    # resume point): the budget curve distils and evaluates a student from each (``pipeline_curve``)
+    keep_teacher_every: int | None = None
 
     def trials_for(self, split: str) -> int:
         """Evaluation episodes per cell on ``split``: ``test_trials`` on the held-out test seeds, else ``trials``."""
@@ -110,6 +115,8 @@ class Preset:
                 (self.ensemble is not None and not self.ensemble >= 0):
             raise ValueError(f"Preset.execute_points must be >= 1 and ensemble >= 0 (or None), got "
                              f"{self.execute_points!r}, {self.ensemble!r}")
+        if self.keep_teacher_every is not None and self.keep_teacher_every < 1:
+            raise ValueError(f"Preset.keep_teacher_every must be >= 1 or None, got {self.keep_teacher_every!r}")
         if self.dp_inference not in ("ancestral", "ddim") or self.dp_num_steps < 1:
             raise ValueError(f"Preset.dp_inference must be ancestral or ddim and dp_num_steps >= 1, got "
                              f"{self.dp_inference!r}, {self.dp_num_steps}")
@@ -142,7 +149,7 @@ PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=5
 # 6000 steps took its student from 0 to 40 % (docs/results.md); ~30 min of training per task on 2 cores
 PRESETS["long"] = dataclasses.replace(PRESETS["study"], name="long",
                                       steps={**PRESETS["study"].steps, "admitdiff_teacher": 6000, "dp": 6000,
-                                             "cp_teacher": 6000})
+                                             "cp_teacher": 6000}, keep_teacher_every=2000)
 
 
 def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: Path, runs_root: Path) -> list[str]:
@@ -170,6 +177,10 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
         else:
             for name, value in preset.vision_encoder.items():
                 args += [p + "encoder." + name, json.dumps(list(value) if isinstance(value, tuple) else value)]
+        if preset.keep_teacher_every and run in CURVE_TEACHERS:   # the budget curve's checkpoints, all kept
+            args += ["--trainer.callbacks+=lightning.pytorch.callbacks.ModelCheckpoint",
+                     "--trainer.callbacks.every_n_train_steps", str(preset.keep_teacher_every),
+                     "--trainer.callbacks.save_top_k", "-1", "--trainer.callbacks.filename", "{step}"]
     else:
         args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export"),
                  "--model.init_args.ctm.sample_sigmas", json.dumps(list(preset.student_sample_sigmas))]
