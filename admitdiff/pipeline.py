@@ -177,10 +177,8 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
         else:
             for name, value in preset.vision_encoder.items():
                 args += [p + "encoder." + name, json.dumps(list(value) if isinstance(value, tuple) else value)]
-        if preset.keep_teacher_every and run in CURVE_TEACHERS:   # the budget curve's checkpoints, all kept
-            args += ["--trainer.callbacks+=lightning.pytorch.callbacks.ModelCheckpoint",
-                     "--trainer.callbacks.every_n_train_steps", str(preset.keep_teacher_every),
-                     "--trainer.callbacks.save_top_k", "-1", "--trainer.callbacks.filename", "{step}"]
+        if preset.keep_teacher_every and run in CURVE_TEACHERS:
+            args += keep_checkpoints_args(preset.keep_teacher_every)
     else:
         args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export"),
                  "--model.init_args.ctm.sample_sigmas", json.dumps(list(preset.student_sample_sigmas))]
@@ -190,6 +188,14 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
         args += ["--trainer.logger", "lightning.pytorch.loggers.TensorBoardLogger",
                  "--trainer.logger.save_dir", str(run_dir)]
     return args
+
+
+def keep_checkpoints_args(every: int) -> list[str]:
+    """LightningCLI arguments that add a ModelCheckpoint keeping every ``every``-th step's checkpoint as
+    ``<run_dir>/checkpoints/step=N.ckpt`` (all kept; the resume point ``last.ckpt`` is another callback's)."""
+    return ["--trainer.callbacks+=lightning.pytorch.callbacks.ModelCheckpoint",
+            "--trainer.callbacks.every_n_train_steps", str(every),
+            "--trainer.callbacks.save_top_k", "-1", "--trainer.callbacks.filename", "{step}"]
 
 
 def _has_export(run_dir: Path) -> bool:

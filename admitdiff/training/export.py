@@ -65,8 +65,10 @@ def _canonical_json(obj: Any) -> bytes:
 
 
 def export_policy(policy: AdmitDiffPolicy, stats: Mapping[str, Tensor], out_dir: str | os.PathLike,
-                  task: str | None = None) -> Path:
+                  task: str | None = None, training: Mapping[str, Any] | None = None) -> Path:
     """Write ``policy`` (use the EMA weights) and ``stats`` to ``out_dir``; returns the directory.
+    ``training``: what made the weights (``PolicyModule.training_record``: steps, a student's teacher and its
+    steps), kept as config.json's ``training`` entry; evaluations copy config.json into their meta.json.
 
     Every file is written atomically; the old manifest goes first and the new one last, so a reader never
     takes a half-rewritten export for a complete one."""
@@ -87,6 +89,8 @@ def export_policy(policy: AdmitDiffPolicy, stats: Mapping[str, Tensor], out_dir:
         "obs_spec": {k: list(v) for k, v in cfg.obs_spec().items()},
         "action_layout": action_layout(), "action_dim": keys.ACTION_DIM,
     }
+    if training is not None:
+        meta["training"] = dict(training)
     files = {MODEL_FILE: st_save(state, metadata={"format": FORMAT}),
              STATS_FILE: st_save(flat_stats, metadata={"format": FORMAT}),
              CONFIG_FILE: _canonical_json(meta)}

@@ -45,7 +45,7 @@ from admitdiff.models import rng
 from admitdiff.models.rng import GlobalBatchRNG
 from admitdiff.training import distributed
 from admitdiff.training.ema import EMA, frozen_copy
-from admitdiff.training.export import export_policy, load_export_stats, load_policy
+from admitdiff.training.export import export_policy, load_export_stats, load_policy, read_export_config
 from admitdiff.models.ctm import ema_update_
 
 STATS_CKPT_KEY = "admitdiff_stats"
@@ -169,10 +169,15 @@ class PolicyModule(L.LightningModule):
                                          f"the checkpoint {trainer.ckpt_path}")
 
     def export(self, out_dir: str | Path) -> Path:
-        """Export the EMA policy (safetensors + JSON, see ``training.export``)."""
+        """Export the EMA policy (safetensors + JSON, see ``training.export``), with :meth:`training_record`."""
         if self._stats is None:
             raise RuntimeError("export: no stats known (fit_stats was never called)")
-        return export_policy(self.ema_policy, self._stats, out_dir)
+        return export_policy(self.ema_policy, self._stats, out_dir, training=self.training_record())
+
+    def training_record(self) -> dict[str, Any]:
+        """What made the weights, for the export's ``config.json`` ``training`` entry (and so every evaluation's
+        meta.json): the optimizer steps taken."""
+        return {"steps": int(self.global_step)}
 
     # ---- optimization --------------------------------------------------------------------------------
     def configure_optimizers(self):
@@ -327,6 +332,16 @@ def load_teacher(path: str | Path, weights: str = "ema") -> tuple[AdmitDiffPolic
     return policy, stats
 
 
+def teacher_steps(path: str | Path) -> int | None:
+    """The optimizer steps that made a teacher: its checkpoint's ``global_step``, or its export's ``training``
+    record; None for an export written before exports recorded it."""
+    path = Path(path)
+    if path.is_file():
+        return int(torch.load(path, map_location="cpu", weights_only=True).get("global_step", 0))
+    steps = read_export_config(path).get("training", {}).get("steps")
+    return int(steps) if steps is not None else None
+
+
 class StudentModule(PolicyModule):
     """CTM student distilled from a frozen EDM teacher (paper, Policy Training; Consistency Policy).
 
@@ -351,8 +366,13 @@ class StudentModule(PolicyModule):
         self.student_target = frozen_copy(self.student)
         if stats is not None:
             self._stats = dict(stats)
+        self._teacher_record = {"teacher": str(teacher_path), "teacher_steps": teacher_steps(teacher_path)}
         self._save_plain_hparams(teacher_path=str(teacher_path), ctm=to_dict(ctm), teacher_weights=teacher_weights,
                                  optim=to_dict(self.optim_config), val_sample_batches=val_sample_batches)
+
+    def training_record(self) -> dict[str, Any]:
+        """The distillation steps, plus the teacher it distilled (path, and the steps that trained it)."""
+        return {**super().training_record(), **self._teacher_record}
 
     def fit_stats(self, stats: Mapping[str, Tensor]) -> None:
         """The student keeps the teacher's normalizer; data stats that disagree with it are refused."""
