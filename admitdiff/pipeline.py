@@ -152,8 +152,10 @@ PRESETS["long"] = dataclasses.replace(PRESETS["study"], name="long",
                                              "cp_teacher": 6000}, keep_teacher_every=2000)
 
 
-def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: Path, runs_root: Path) -> list[str]:
-    """LightningCLI arguments for one training run of a study (on top of conf/experiment/<task>_<run>.yaml)."""
+def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: Path, runs_root: Path,
+                    teacher_path: Path | None = None) -> list[str]:
+    """LightningCLI arguments for one training run of a study (on top of conf/experiment/<task>_<run>.yaml);
+    ``teacher_path``: a student's teacher other than its teacher run's export (a kept checkpoint: the curve)."""
     from admitdiff.envs import object_state_dim
     from admitdiff.sim.tasks.base import CONF_DIR
 
@@ -180,7 +182,7 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
         if preset.keep_teacher_every and run in CURVE_TEACHERS:
             args += keep_checkpoints_args(preset.keep_teacher_every)
     else:
-        args += ["--model.init_args.teacher_path", str(runs_root / teacher / "export"),
+        args += ["--model.init_args.teacher_path", str(teacher_path or runs_root / teacher / "export"),
                  "--model.init_args.ctm.sample_sigmas", json.dumps(list(preset.student_sample_sigmas))]
     if preset.logger == "csv":  # ours appends to a resumed run's metrics.csv (Lightning's deletes it)
         args += ["--trainer.logger", "admitdiff.training.loggers.CSVLogger", "--trainer.logger.save_dir", str(run_dir)]
@@ -222,7 +224,7 @@ def _results_complete(path: Path, trials: int, split: str = "dev") -> bool:
     return (json.loads(m.read_text()).get("split", "dev") if m.is_file() else "dev") == split
 
 
-STAGES = ("collect", "train", "eval")
+STAGES = ("collect", "train", "eval", "curve")
 
 
 def runs_for(methods: tuple[str, ...]) -> tuple[str, ...]:
@@ -283,7 +285,90 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
                 w = stage_weight("eval", n=trials, workers=preset.workers, method=method)
                 todo.append((Stage(f"[{task}] evaluating {method} ({trials} trials, {split} split, {mode} mode)", w),
                              "eval", task, method))
+        if "curve" in stages:
+            todo += _curve_pending(task, preset, root, curve_dir(results), methods, split)
     return todo
+
+
+# ---- the budget curve (issue 18 item 6): success against teacher steps, for AdmitDiff and CP ----------------
+# method -> (its teacher run, its student run); each kept teacher checkpoint gets its own student and cell
+CURVE_METHODS = {"admitdiff": ("admitdiff_teacher", "admitdiff_student"), "cp": ("cp_teacher", "cp_student")}
+
+
+def curve_dir(results: Path) -> Path:
+    """Where a study's budget-curve cells go: beside its results folder (``results_test`` -> ``results_test_curve``),
+    never inside it (the curve's cells are the same methods; the tables would take them for the final ones)."""
+    return results.with_name(results.name + "_curve")
+
+
+def curve_steps(preset: Preset, method: str) -> list[int]:
+    """The teacher steps of ``method``'s curve below its final budget: every ``keep_teacher_every`` steps."""
+    every, final = preset.keep_teacher_every, preset.steps[CURVE_METHODS[method][0]]
+    return list(range(every, final, every)) if every else []
+
+
+def curve_cell(task: str, method: str, steps: int) -> str:
+    """A curve cell's folder name (the final point is the main cell, copied: :func:`copy_final_points`)."""
+    return f"{keys.task_slug(task)}_{method}_teacher{steps}"
+
+
+def _curve_pending(task: str, preset: Preset, root: Path, curve: Path, methods, split: str) -> list[tuple]:
+    """The curve's student trainings and evaluations still to run (names ``<method>@<teacher steps>``)."""
+    todo, runs_root, trials = [], root / "runs" / keys.task_slug(task), preset.trials_for(split)
+    for method in (m for m in CURVE_METHODS if m in methods):
+        student = CURVE_METHODS[method][1]
+        for n in curve_steps(preset, method):
+            if not _has_export(runs_root / f"{student}_teacher{n}"):
+                w = stage_weight("train", n=preset.steps[student], method=student)
+                todo.append((Stage(f"[{task}] curve: {student} from the teacher at {n} steps", w), "curve_train",
+                             task, f"{method}@{n}"))
+            if not _results_complete(curve / curve_cell(task, method, n), trials, split):
+                w = stage_weight("eval", n=trials, workers=preset.workers, method=method)
+                todo.append((Stage(f"[{task}] curve: evaluating {method} at {n} teacher steps", w), "curve_eval",
+                             task, f"{method}@{n}"))
+    return todo
+
+
+def _run_curve_stage(kind: str, task: str, name: str, preset: Preset, root: Path, curve: Path, log, quiet: bool,
+                     backend: str, address: str | None, split: str) -> bool:
+    """One curve stage: distil a student from the kept teacher checkpoint, or evaluate it like the final cell."""
+    method, n = name.split("@")[0], int(name.split("@")[1])
+    teacher, student = CURVE_METHODS[method]
+    store, runs_root = root / "data" / keys.task_slug(task), root / "runs" / keys.task_slug(task)
+    run_dir = runs_root / f"{student}_teacher{n}"
+    if kind == "curve_train":
+        from admitdiff.training.cli import cli_main
+
+        ckpt = runs_root / teacher / "checkpoints" / f"step={n}.ckpt"
+        if not ckpt.is_file():
+            log(f"[{task}] curve: no {ckpt} (the teacher kept no checkpoint at {n} steps), {name} skipped")
+            return False
+        quiet_args = ["--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"] \
+            if quiet else []
+        cli_main(train_overrides(task, student, preset, store, run_dir, runs_root, teacher_path=ckpt) + quiet_args
+                 + _resume_args(run_dir))
+        return True
+    if not _has_export(run_dir):
+        log(f"[{task}] curve: {run_dir} has no export, {name} not evaluated")
+        return False
+    _evaluate_cell(task, method, run_dir / "export", preset, curve / curve_cell(task, method, n), quiet, backend,
+                   address, split)
+    return True
+
+
+def copy_final_points(tasks: list[str], preset: Preset, results: Path, curve: Path, methods) -> list[Path]:
+    """The curve's last point is the final cell (the same export on the same seeds: an evaluation would repeat it
+    exactly): its episodes.csv and meta.json copied into the curve folder, once it is complete."""
+    from admitdiff.evaluation.published import publish_cell
+
+    done = []
+    for task in tasks:
+        for method in (m for m in CURVE_METHODS if m in methods and curve_steps(preset, m)):
+            cell = results / f"{keys.task_slug(task)}_{method}"
+            if (cell / "episodes.csv").is_file():
+                final = preset.steps[CURVE_METHODS[method][0]]
+                done.append(publish_cell(cell, curve / curve_cell(task, method, final)))
+    return done
 
 
 def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, log, quiet: bool,
@@ -306,10 +391,11 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
         quiet_args = ["--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"] \
             if quiet else []
         cli_main(train_overrides(task, name, preset, store, run_dir, runs_root) + quiet_args + resume_args)
+    elif kind.startswith("curve"):
+        return _run_curve_stage(kind, task, name, preset, root, curve_dir(results), log, quiet, backend, address,
+                                split)
     else:
-        from admitdiff.evaluation.rollout import evaluate
-
-        run, mode = EVALS[name]
+        run = EVALS[name][0]
         out = results / f"{keys.task_slug(task)}_{name}"
         if _results_complete(out, preset.trials_for(split), split):   # finished since the stages were planned
             log(f"[{task}] {name}: {out} is complete already, not evaluated again")
@@ -317,12 +403,20 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
         if not _has_export(runs_root / run):  # only without the train stage
             log(f"[{task}] not evaluating {name}: {runs_root / run} has no export (train it first)")
             return False
-        options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if name == "dp" else {}
-        options.update(execute_points=preset.execute_points, ensemble=preset.ensemble)   # every method alike
-        evaluate(task, runs_root / run / "export", mode=mode, workers=preset.workers, device="auto",
-                 trials=preset.trials_for(split), out=out, video=not keys.is_robosuite(task),
-                 progress=not quiet, backend=backend, address=address, split=split, **options)
+        _evaluate_cell(task, name, runs_root / run / "export", preset, out, quiet, backend, address, split)
     return True
+
+
+def _evaluate_cell(task: str, method: str, export: Path, preset: Preset, out: Path, quiet: bool, backend: str,
+                   address: str | None, split: str) -> None:
+    """Evaluate one cell the study's way: the preset's trials and execution for every method, DP's sampler."""
+    from admitdiff.evaluation.rollout import evaluate
+
+    options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if method == "dp" else {}
+    options.update(execute_points=preset.execute_points, ensemble=preset.ensemble)   # every method alike
+    evaluate(task, export, mode=EVALS[method][1], workers=preset.workers, device="auto",
+             trials=preset.trials_for(split), out=out, video=not keys.is_robosuite(task),
+             progress=not quiet, backend=backend, address=address, split=split, **options)
 
 
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
@@ -330,7 +424,8 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
               methods: tuple[str, ...] = tuple(EVALS), backend: str = "local", address: str | None = None,
               split: str = "dev") -> dict:
     """Run (or resume) the study; returns {"report": path, "results": folder of the cells, "timings": this
-    run's stage seconds, "all_timings": every run's (also in ``<root>/timings.json``), "summaries": {...}}.
+    run's stage seconds, "all_timings": every run's (also in ``<root>/timings.json``), "summaries": {...}, "curve": the budget curve's
+    folder or None}.
 
     ``stages`` (a subset of :data:`STAGES`) runs only those stages, e.g. ("collect", "train") to train now and
     evaluate later (a later stage needs the earlier ones' outputs on disk). The report covers whatever
@@ -381,5 +476,10 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     cell = lambda t, m: results / f"{keys.task_slug(t)}_{m}" / "summary.json"  # noqa: E731
     summaries = {f"{t}/{m}": json.loads(cell(t, m).read_text()) for t in tasks for m in EVALS if cell(t, m).is_file()}
     report = build_report([results], results / "report")   # lists what is missing when a stage was left out
+    curve = curve_dir(results)
+    if "curve" in stages and copy_final_points(tasks, preset, results, curve, methods):
+        res_curve = str(curve)
+    else:
+        res_curve = str(curve) if curve.is_dir() else None
     return {"report": str(report), "results": str(results), "timings": timings, "all_timings": all_timings,
-            "summaries": summaries}
+            "summaries": summaries, "curve": res_curve}

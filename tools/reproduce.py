@@ -98,6 +98,15 @@ def main() -> None:
         "## Plots and videos (from the run's traces; the traces are not committed)", "",
         shift_headings(report, 3),
     ]
+    if res["curve"]:   # the budget curve: success against teacher steps (AdmitDiff and CP)
+        from admitdiff.evaluation.report import find_runs, plot_budget_curve
+
+        publish(res["curve"], f"{published}_curve")
+        plot = plot_budget_curve(find_runs([res["curve"]])[0], media)
+        md += ["## Success against teacher steps (the budget curve; a student distilled from each kept teacher "
+               "checkpoint)", "", block(results_md.parent, f"{src}_curve", level=3, kind="curve"), ""]
+        if plot:
+            md += [f"![Success against teacher steps]({Path(os.path.relpath(plot, results_md.parent)).as_posix()})", ""]
     atomic_write_bytes(results_md, "\n".join(md).encode())
     print(f"wrote {args.results_md}; report at {res['report']}")
 

@@ -7,7 +7,8 @@ A results file (``docs/results*.md``) holds each generated table set between two
     ... report.tables_markdown of the cells in docs/results/demo_drawer (headings at level 3) ...
     <!-- admitdiff:end -->
 
-(``admitdiff:cells``: ``report.cells_table`` instead, one row per cell folder: an ablation of one export.)
+(``admitdiff:cells``: ``report.cells_table`` instead, one row per cell folder: an ablation of one export;
+``admitdiff:curve``: ``report.curve_table``, success against the teacher's training steps.)
 
 The path is relative to the Markdown file's folder; ``results/<name>/<cell>/`` holds each cell's
 ``episodes.csv`` and ``meta.json`` (commit, preset, seeds, split, timings), copied there by
@@ -24,10 +25,12 @@ from pathlib import Path
 from admitdiff.data.store import atomic_write_bytes
 
 CELL_FILES = ("episodes.csv", "meta.json")
-KINDS = ("tables", "cells")   # report.tables_markdown (a study's tables) | report.cells_table (one row per cell)
+# report.tables_markdown (a study's tables) | report.cells_table (one row per cell) | report.curve_table (success
+# against teacher steps)
+KINDS = ("tables", "cells", "curve")
 BEGIN = "<!-- admitdiff:{kind} {src} level={level} -->"
 END = "<!-- admitdiff:end -->"
-_BLOCK = re.compile(r"<!-- admitdiff:(?P<kind>tables|cells) (?P<src>\S+) level=(?P<level>\d) -->\n(?P<body>.*?)"
+_BLOCK = re.compile(r"<!-- admitdiff:(?P<kind>tables|cells|curve) (?P<src>\S+) level=(?P<level>\d) -->\n(?P<body>.*?)"
                     r"<!-- admitdiff:end -->", re.S)
 
 
@@ -36,13 +39,17 @@ def publish(results_root: str | Path, dest: str | Path) -> list[Path]:
     its ``episodes.csv`` and ``meta.json`` only (the traces and videos stay in the run). Each file is written
     atomically; a cell already in ``dest`` is replaced, others are kept. Returns the cell folders written."""
     src, out = Path(results_root), Path(dest)
-    written = []
-    for cell in sorted(p for p in src.iterdir() if p.is_dir() and (p / "episodes.csv").is_file()):
-        for name in CELL_FILES:
-            if (cell / name).is_file():
-                atomic_write_bytes(out / cell.name / name, (cell / name).read_bytes())
-        written.append(out / cell.name)
-    return written
+    return [publish_cell(cell, out / cell.name)
+            for cell in sorted(p for p in src.iterdir() if p.is_dir() and (p / "episodes.csv").is_file())]
+
+
+def publish_cell(cell: str | Path, dest: str | Path) -> Path:
+    """Copy one cell's ``episodes.csv`` and ``meta.json`` to ``dest`` (atomically); returns ``dest``."""
+    cell, dest = Path(cell), Path(dest)
+    for name in CELL_FILES:
+        if (cell / name).is_file():
+            atomic_write_bytes(dest / name, (cell / name).read_bytes())
+    return dest
 
 
 def shift_headings(text: str, level: int) -> str:
@@ -51,16 +58,17 @@ def shift_headings(text: str, level: int) -> str:
 
 
 def generate(md_dir: str | Path, src: str, level: int = 3, kind: str = "tables") -> str:
-    """The block's body: :func:`report.tables_markdown` (``kind="tables"``) or :func:`report.cells_table`
-    (``"cells"``) of the cells in ``md_dir/src``, headings at ``level``, paths written as ``src`` (so the text
+    """The block's body: :func:`report.tables_markdown` (``kind="tables"``), :func:`report.cells_table`
+    (``"cells"``) or :func:`report.curve_table` (``"curve"``) of the cells in ``md_dir/src``, headings at ``level``, paths written as ``src`` (so the text
     does not depend on where the repository lies)."""
-    from admitdiff.evaluation.report import cells_table, find_runs, tables_markdown
+    from admitdiff.evaluation.report import cells_table, curve_table, find_runs, tables_markdown
 
     if kind not in KINDS:
         raise ValueError(f"unknown block kind {kind!r}; choices are {list(KINDS)}")
     root = Path(md_dir) / src
     runs, problems = find_runs([root])
-    text = (tables_markdown if kind == "tables" else cells_table)(runs, problems).replace(str(root), src)
+    make = {"tables": tables_markdown, "cells": cells_table, "curve": curve_table}[kind]
+    text = make(runs, problems).replace(str(root), src)
     return shift_headings(text, level).rstrip("\n") + "\n"
 
 

@@ -253,6 +253,77 @@ def plot_door_force_over_time(cells, out: Path, bins: int = 100) -> Path | None:
     return path
 
 
+def teacher_steps_of(run: RunResults) -> int | None:
+    """The teacher steps behind a cell's policy, from the export's training record (its meta.json's copy of
+    config.json): a student's ``teacher_steps``, a teacher's or DP's own ``steps``; None if not recorded."""
+    rec = (run.meta.get("policy_config") or {}).get("training") or {}
+    steps = rec.get("teacher_steps", rec.get("steps") if "teacher" not in rec else None)
+    return int(steps) if steps is not None else None
+
+
+def curve_points(runs: list[RunResults]) -> tuple[dict[tuple[str, str], dict[int, RunResults]], list[str]]:
+    """The budget curve's cells by (task, method) and teacher steps, and the cells whose steps are unknown."""
+    points, unknown = {}, []
+    for r in runs:
+        n = teacher_steps_of(r)
+        if n is None or not (r.task and r.method):
+            unknown.append(f"{r.root}: no teacher steps recorded (an export written before exports recorded them)")
+            continue
+        points.setdefault((r.task, r.method), {})[n] = r
+    return points, unknown
+
+
+def curve_table(runs: list[RunResults], problems: list[str]) -> str:
+    """Success (Wilson 95 %) against the teacher's training steps, one row per task and method (issue 18
+    item 6: does the budget or the method limit a task?); then the seeds line and the problems met."""
+    points, unknown = curve_points(runs)
+    steps = sorted({n for p in points.values() for n in p})
+    lines = ["| Task | Method | " + " | ".join(f"{n} teacher steps" for n in steps) + " |",
+             "|---|---|" + "---|" * len(steps)]
+    order = {m: i for i, m in enumerate(METHODS)}
+    for (task, method), p in sorted(points.items(), key=lambda kv: (list(TASK_LABELS).index(kv[0][0]),
+                                                                       order.get(kv[0][1], 99))):
+        cells = [_fmt_rate(p[n].summary()) if n in p else "–" for n in steps]
+        lines.append(f"| {TASK_LABELS[task]} | {METHOD_LABELS.get(method, method)} | " + " | ".join(cells) + " |")
+    mismatched = seed_problems(runs)
+    md = ["\n".join(lines), "", seeds_line(runs, mismatched), ""]
+    probs = problems + unknown + mismatched
+    if probs:
+        md += ["Missing or partial results:", ""] + [f"- {x}" for x in probs] + [""]
+    return "\n".join(md)
+
+
+def plot_budget_curve(runs: list[RunResults], out: Path) -> Path | None:
+    """``budget_curve.png``: success (%) with its Wilson 95 % interval against teacher steps, a panel per task."""
+    points, _ = curve_points(runs)
+    tasks = [t for t in TASK_LABELS if any(t == k[0] for k in points)]
+    if not tasks:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.2), squeeze=False)
+    for ax, t in zip(axes[0], tasks):
+        for (task, method), p in sorted(points.items()):
+            if task != t:
+                continue
+            n = sorted(p)
+            s = [p[k].summary() for k in n]
+            rate = np.array([100 * x["success_rate"] for x in s])
+            lo, hi = (np.array([100 * x["wilson95"][i] for x in s]) for i in (0, 1))
+            yerr = np.clip([rate - lo, hi - rate], 0, None)   # 1e-14 below zero at 0 or 100 %
+            ax.errorbar(n, rate, yerr=yerr, marker="o", capsize=3,
+                        label=METHOD_LABELS.get(method, method))
+        ax.set_title(TASK_LABELS[t])
+        ax.set_xlabel("teacher training steps")
+        ax.set_ylabel("success (%)")
+        ax.set_ylim(-5, 105)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "budget_curve.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def check_targets(cells) -> list[str]:
     """The project's goals: AdmitDiff succeeds at least as often as each baseline on every task, and its
     mean contact force is at least 40 % below the average of DP and CP across the tasks."""
