@@ -2,7 +2,7 @@
 
     python tools/reproduce.py [--tasks insertion door drawer wipe draw] [--vision] [--out runs/study]
                               [--preset study|long|full] [--results-md docs/results_study.md]
-                              [--stages collect train eval] [--methods dp cp admitdiff_wo_fc admitdiff]
+                              [--stages collect train eval curve] [--methods dp cp admitdiff_wo_fc admitdiff]
                               [--split dev|test] [--backend local|ray]
     python tools/reproduce.py --check         # every committed table against its per-episode files
 
@@ -45,7 +45,8 @@ def main() -> None:
     ap.add_argument("--results-md", default=None,
                     help="generated results file (default docs/results_study.md, with --vision _vision.md)")
     ap.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),
-                    help="run only these stages (e.g. collect train now, eval later); finished cells are skipped")
+                    help="run only these stages (e.g. collect train now, eval later; curve: the budget curve of a "
+                         "preset that keeps teacher checkpoints, `long`); finished cells are skipped")
     ap.add_argument("--methods", nargs="+", default=list(EVALS), choices=list(EVALS),
                     help="evaluate only these methods (and train only the runs they need)")
     ap.add_argument("--backend", choices=["local", "ray"], default="local",
