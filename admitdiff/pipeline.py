@@ -358,14 +358,17 @@ def _run_curve_stage(kind: str, task: str, name: str, preset: Preset, root: Path
 
 def copy_final_points(tasks: list[str], preset: Preset, results: Path, curve: Path, methods) -> list[Path]:
     """The curve's last point is the final cell (the same export on the same seeds: an evaluation would repeat it
-    exactly): its episodes.csv and meta.json copied into the curve folder, once it is complete."""
+    exactly): its episodes.csv and meta.json copied into the curve folder, once it is complete and the curve
+    has a point of its own (a teacher that kept no checkpoints has no curve)."""
     from admitdiff.evaluation.published import publish_cell
 
     done = []
     for task in tasks:
         for method in (m for m in CURVE_METHODS if m in methods and curve_steps(preset, m)):
             cell = results / f"{keys.task_slug(task)}_{method}"
-            if (cell / "episodes.csv").is_file():
+            own = any((curve / curve_cell(task, method, n) / "episodes.csv").is_file()
+                      for n in curve_steps(preset, method))
+            if own and (cell / "episodes.csv").is_file():
                 final = preset.steps[CURVE_METHODS[method][0]]
                 done.append(publish_cell(cell, curve / curve_cell(task, method, final)))
     return done
