@@ -18,6 +18,8 @@ from admitdiff.evaluation import published
 from admitdiff.evaluation.report import curve_table, find_runs, plot_budget_curve
 from admitdiff.evaluation.results import atomic_write_json, write_episodes_csv
 
+pytestmark = pytest.mark.mujoco
+
 
 def test_curve_steps_are_the_kept_checkpoints_below_the_final_budget():
     long = pipeline.PRESETS["long"]
