@@ -146,3 +146,19 @@ def test_cells_block_is_one_row_per_cell_of_an_ablation(tmp_path):
     assert published.check(md) == []
     md.write_text(text.replace("| 3 / 0.01 / off |", "| 3 / 0.02 / off |"))
     assert len(published.check(md)) == 1
+
+
+def test_cells_block_names_a_ddpm_cells_sampler(tmp_path):
+    """DP under two samplers (one network): each row says which sampler and how many steps ran (its meta.json)."""
+    src = tmp_path / "results" / "samplers"
+    ddpm = {"num_train_steps": 100, "num_inference_steps": 100, "max_beta": 0.999, "eta": 0.0}
+    _cell(src, "dp", [4.0] * 4, [10.0] * 4, 1, [0] * 4, name="ddim16", mode="position",
+          sampler={"kind": "ddpm", "num_steps": 16, "ddpm": {**ddpm, "inference": "ddim"}})
+    _cell(src, "dp", [4.0] * 4, [10.0] * 4, 2, [0] * 4, name="export_default", mode="position",
+          sampler={"kind": "ddpm", "num_steps": None, "ddpm": {**ddpm, "inference": "ancestral"}})
+    _cell(src, "admitdiff", [4.0] * 4, [10.0] * 4, 2, [0] * 4, name="student", mode="admittance",
+          sampler={"kind": "student", "num_steps": None, "ddpm": {**ddpm, "inference": "ancestral"}})
+    text = published.block(tmp_path, "results/samplers", 4, kind="cells")
+    assert "| ddim16 | Diffusion policy (DDIM, 16 steps), position |" in text
+    assert "| export_default | Diffusion policy (DDPM, 100 steps), position |" in text
+    assert "| student | AdmitDiff (ours), admittance |" in text

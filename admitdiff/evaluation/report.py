@@ -387,6 +387,17 @@ def find_runs(run_dirs: list[str | Path]) -> tuple[list[RunResults], list[str]]:
     return runs, problems
 
 
+def _sampler_note(meta: dict) -> str:
+    """`` (DDIM, 16 steps)`` for a DDPM policy's cell (its meta.json's sampler: the export's or the evaluation's
+    override); empty for the others (their sampler is their method's)."""
+    s = meta.get("sampler") or {}
+    if s.get("kind") != "ddpm":
+        return ""
+    ddpm = s.get("ddpm") or {}
+    steps = s.get("num_steps") or ddpm.get("num_inference_steps")
+    return f" ({'DDIM' if ddpm.get('inference') == 'ddim' else 'DDPM'}, {steps} steps)"
+
+
 def cells_table(runs: list[RunResults], problems: list[str]) -> str:
     """One row per results folder, whatever its task and method (an ablation: one export under several
     execution settings): its name, what ran (method, mode, the execution options of its meta.json), success
@@ -400,7 +411,8 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
         run = (f"{ex.get('execute_points', r.meta.get('action_horizon', '?'))} / {ex.get('ensemble') or 'off'} / "
                f"{ex.get('blend_points') or 'off'}")
         outcomes = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items())
-        lines.append(f"| {r.root.name} | {METHOD_LABELS.get(r.method, r.method)}, {r.meta.get('mode', '?')} | {run} | "
+        lines.append(f"| {r.root.name} | {METHOD_LABELS.get(r.method, r.method)}{_sampler_note(r.meta)}, "
+                     f"{r.meta.get('mode', '?')} | {run} | "
                      f"{_fmt_rate(s)} | {_num(s['steady_rmse_n'], '.2f')} | {_num(s['tracking_rmse_n'], '.2f')} | "
                      f"{_num(s['chatter_n2'], '.2f')} | {_limited(s)}, {_num(s['force_limit_hits'], '.0f')} | "
                      f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_mean_std_n'], '.1f')} (peak "
