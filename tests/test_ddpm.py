@@ -131,15 +131,31 @@ def test_ddim_with_the_ideal_noise_predictor_maps_noise_onto_the_data_gaussian()
 
 def test_ddim_at_eta_one_is_the_ancestral_ddpm_step():
     """DDIM's Eq. 16 variance at eta = 1 is DDPM's posterior variance beta~, and then its step is DDPM's
-    posterior mean plus the same noise (worked out in ddim_step's docstring): both steps, the same z."""
+    posterior mean plus the same noise (worked out in ddim_step's docstring): both steps, the same z, wherever
+    nothing is clipped."""
     sched = ddpm.DDPMSchedule.squared_cosine(100)
     x_k = torch.randn(64, 4, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 0.8
     eps_hat = torch.randn(64, 4, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     for k, k_prev in ((90, 84), (50, 44), (6, 0)):
-        for clip in (False, True):
-            a = ddpm.ddpm_step(eps_hat, k, k_prev, x_k, sched, clip, torch.Generator().manual_seed(7))
-            b = ddpm.ddim_step(eps_hat, k, k_prev, x_k, sched, clip, 1.0, torch.Generator().manual_seed(7))
-            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+        a = ddpm.ddpm_step(eps_hat, k, k_prev, x_k, sched, False, torch.Generator().manual_seed(7))
+        b = ddpm.ddim_step(eps_hat, k, k_prev, x_k, sched, False, 1.0, torch.Generator().manual_seed(7))
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
     # the last step (to x_0) is the predicted x_0 for both
     torch.testing.assert_close(ddpm.ddim_step(eps_hat, 6, -1, x_k, sched, False),
                                ddpm.ddpm_step(eps_hat, 6, -1, x_k, sched, False))
+
+
+def test_ddim_clips_x0_and_keeps_the_networks_eps_as_diffusers_does():
+    """With clipping, x_prev = sqrt(ab_prev) clamp(x0_hat) + sqrt(1 - ab_prev) eps_hat with the NETWORK's eps_hat
+    (diffusers' DDIMScheduler.step default, use_clipped_model_output=False, which Diffusion Policy runs), by hand:
+    k = 50 of 100 (squared cosine: ab_50 = cos^2((51/100 + 0.008) / 1.008 * pi / 2), ab_44 likewise)."""
+    sched = ddpm.DDPMSchedule.squared_cosine(100)
+    f = lambda t: math.cos((t / 100 + 0.008) / 1.008 * math.pi / 2) ** 2    # noqa: E731  alpha_bar(t), t = k + 1
+    ab_t, ab_prev = f(51) / f(0), f(45) / f(0)
+    x_k = torch.tensor([[[1.2, -0.3, 0.1]]], dtype=torch.float64)
+    eps_hat = torch.tensor([[[-0.9, 0.4, 0.2]]], dtype=torch.float64)
+    x0 = (x_k - math.sqrt(1 - ab_t) * eps_hat) / math.sqrt(ab_t)
+    assert float(x0[0, 0, 0]) > 1.0 and abs(float(x0[0, 0, 1])) < 1.0           # one clipped, one not
+    want = math.sqrt(ab_prev) * x0.clamp(-1, 1) + math.sqrt(1 - ab_prev) * eps_hat
+    got = ddpm.ddim_step(eps_hat, 50, 44, x_k, sched, clip=True, eta=0.0)
+    torch.testing.assert_close(got, want, rtol=1e-9, atol=1e-12)

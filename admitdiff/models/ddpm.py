@@ -105,15 +105,17 @@ def ddim_step(eps_hat: Tensor, k: int, k_prev: int, x_k: Tensor, schedule: DDPMS
     x_prev = sqrt(ab_prev) x0_hat + sqrt(1 - ab_prev - sigma^2) eps_hat + sigma z, with sigma = eta
     sqrt((1 - ab_prev) / (1 - ab_k)) sqrt(1 - ab_k / ab_prev) (Eq. 16). eta = 0: the deterministic sampler
     Diffusion Policy runs on its robots; eta = 1: DDPM's ancestral step (the same x_prev as :func:`ddpm_step` for
-    the same z). With ``clip`` x0_hat is clamped to [-1, 1] and eps_hat recomputed from it (as diffusers does),
-    so the two terms stay consistent."""
+    the same z, where nothing is clipped). With ``clip`` x0_hat is clamped to [-1, 1] and the network's eps_hat is
+    kept as it is, as diffusers' DDIMScheduler does by default (``use_clipped_model_output=False``, what Diffusion
+    Policy calls). Re-deriving eps_hat from the clamped x0_hat instead (GLIDE's variant) was this function until
+    session 12: on the door's DP it raised the sampled chunks' error on held-out windows from 0.24 to 0.35 at 16
+    steps (0.41 at 100; docs/results.md, "DP's sampler")."""
     ab = schedule.alphas_cumprod
     ab_t = float(ab[k])
     ab_prev = float(ab[k_prev]) if k_prev >= 0 else 1.0
     x0_hat = (x_k - math.sqrt(1 - ab_t) * eps_hat) / math.sqrt(ab_t)
     if clip:
         x0_hat = x0_hat.clamp(-1.0, 1.0)
-        eps_hat = (x_k - math.sqrt(ab_t) * x0_hat) / math.sqrt(1 - ab_t)
     var = eta ** 2 * (1 - ab_prev) / (1 - ab_t) * (1 - ab_t / ab_prev)
     x = math.sqrt(ab_prev) * x0_hat + math.sqrt(max(1 - ab_prev - var, 0.0)) * eps_hat
     if var > 0 and k_prev >= 0:
