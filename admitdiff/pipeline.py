@@ -9,7 +9,7 @@ Training goes through the same LightningCLI entry as ``admitdiff fit`` with the 
 budget), so a demo run is an ordinary, inspectable training run: ``runs/<study>/<task>/<method>/``.
 
 Methods (the paper's Table II rows):
-    dp               Diffusion Policy: trained as DDPM (100 steps), sampled with DDIM (16 steps, Preset.dp_inference),
+    dp               Diffusion Policy: trained as DDPM (100 steps), sampled so (Preset.dp_inference, dp_num_steps),
                      no force in observation or action
     cp               Consistency Policy: EDM teacher -> CTM one-step student, no force
     admitdiff_wo_fc  the AdmitDiff student executed in ``position`` mode (paper's "w/o FC" ablation)
@@ -65,11 +65,12 @@ class Preset:
     episodes: int = 50               # demonstrations per task
     trials: int = 20                 # evaluation episodes per method on the development seeds
     test_trials: int = 50            # ... on the held-out test seeds (the final tables: Wilson ~ +-13 points)
-    # DP's sampler at evaluation (the same trained network): deterministic DDIM with 16 steps, as Diffusion
-    # Policy samples on its real robots; the training's 100-step DDPM stays checkable with `admitdiff eval
-    # --dp-inference ancestral --num-steps 100` (docs/results.md compares them on one task)
-    dp_inference: str = "ddim"
-    dp_num_steps: int = 16
+    # DP's sampler at evaluation: its training's 100-step ancestral DDPM. Deterministic DDIM in 16 steps (as
+    # Diffusion Policy samples on its real robots, `admitdiff eval --dp-inference ddim --num-steps 16`) cost the
+    # same door network 26 of 50 held-out successes (10 vs 36; docs/results.md, "DP's sampler"), so the tables
+    # give DP the sampler it was trained for, at 2.2x the evaluation time
+    dp_inference: str = "ancestral"
+    dp_num_steps: int = 100
     # how every method's chunks are executed (issue 23; the same for all methods, so the tables compare
     # policies, not execution): the first ``execute_points`` points of each chunk (None: all Ta), and ACT's
     # temporal ensembling with decay ``ensemble`` (None: off). Both None is the paper's execution (the `full`

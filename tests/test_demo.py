@@ -36,10 +36,10 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
         for s in ("mean", "std"):
             name = next(k for k in weights if k.endswith(f"images.image_global.image_{s}"))
             assert torch.allclose(weights[name], stats[f"image_global.{s}"].clamp(min=1 / 255)), (run, s)
-    # DP is evaluated with the study's sampler, DDIM with 16 steps, on the network trained as DDPM
+    # DP is evaluated with the study's sampler, the 100-step ancestral DDPM it was trained for
     dp_meta = json.loads((out / "results" / "drawer_dp" / "meta.json").read_text())
-    assert dp_meta["sampler"]["kind"] == "ddpm" and dp_meta["sampler"]["num_steps"] == 16
-    assert dp_meta["sampler"]["ddpm"]["inference"] == "ddim"
+    assert dp_meta["sampler"]["kind"] == "ddpm" and dp_meta["sampler"]["num_steps"] == 100
+    assert dp_meta["sampler"]["ddpm"]["inference"] == "ancestral"
     assert json.loads((out / "results" / "drawer_cp" / "meta.json").read_text())["sampler"]["num_steps"] is None
     # every method executes its chunks alike: 3 points each, ACT's temporal ensembling (Preset.execute_points)
     for method in ("dp", "cp", "admitdiff_wo_fc", "admitdiff"):
