@@ -481,9 +481,8 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     summaries = {f"{t}/{m}": json.loads(cell(t, m).read_text()) for t in tasks for m in EVALS if cell(t, m).is_file()}
     report = build_report([results], results / "report")   # lists what is missing when a stage was left out
     curve = curve_dir(results)
-    if "curve" in stages and copy_final_points(tasks, preset, results, curve, methods):
-        res_curve = str(curve)
-    else:
-        res_curve = str(curve) if curve.is_dir() else None
+    if "curve" in stages:
+        copy_final_points(tasks, preset, results, curve, methods)
+    res_curve = str(curve) if curve.is_dir() else None
     return {"report": str(report), "results": str(results), "timings": timings, "all_timings": all_timings,
             "summaries": summaries, "curve": res_curve}

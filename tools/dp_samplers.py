@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -41,7 +42,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     policy = load_policy(args.export)
     if policy.config.sampler != "ddpm":
-        raise SystemExit(f"{args.export}: samples with {policy.config.sampler!r}, not DDPM")
+        print(f"{args.export}: samples with {policy.config.sampler!r}, not DDPM", file=sys.stderr)
+        sys.exit(2)
     dm = WindowDataModule(args.store, batch_size=args.batch_size, val_fraction=0.1)
     dm.use_policy(policy.config)
     dm.setup("fit")

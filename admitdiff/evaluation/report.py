@@ -40,6 +40,14 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: Path) -> Path:
+    """Lay out, write (110 dpi) and close a report figure; returns its path."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _fmt_rate(s: dict) -> str:
     if not s["trials"]:
         return "–"
@@ -182,11 +190,7 @@ def plot_force_boxes(cells, out: Path) -> Path | None:
         ax.set_xticks(range(1, len(labels) + 1), labels, rotation=30, fontsize=7)
         ax.set_title(TASK_LABELS[t])
         ax.set_ylabel("contact force |F| (N)")
-    fig.tight_layout()
-    path = out / "contact_force_boxplot.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "contact_force_boxplot.png")
 
 
 def plot_drawer_tracking(cells, out: Path) -> Path | None:
@@ -210,11 +214,7 @@ def plot_drawer_tracking(cells, out: Path) -> Path | None:
     axes[0].legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("Dragging: force tracking (world frame, force by the environment on the hand)")
-    fig.tight_layout()
-    path = out / "drawer_force_tracking.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "drawer_force_tracking.png")
 
 
 def plot_door_force_over_time(cells, out: Path, bins: int = 100) -> Path | None:
@@ -246,18 +246,14 @@ def plot_door_force_over_time(cells, out: Path, bins: int = 100) -> Path | None:
     ax.set_ylabel("|F| (N)")
     ax.set_title("DoorOpening: contact force mean ± std")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = out / "door_force_over_time.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "door_force_over_time.png")
 
 
 def teacher_steps_of(run: RunResults) -> int | None:
     """The teacher steps behind a cell's policy, from the export's training record (its meta.json's copy of
     config.json): a student's ``teacher_steps``, a teacher's or DP's own ``steps``; None if not recorded."""
     rec = (run.meta.get("policy_config") or {}).get("training") or {}
-    steps = rec.get("teacher_steps", rec.get("steps") if "teacher" not in rec else None)
+    steps = rec.get("teacher_steps") if "teacher" in rec else rec.get("steps")
     return int(steps) if steps is not None else None
 
 
@@ -317,11 +313,7 @@ def plot_budget_curve(runs: list[RunResults], out: Path) -> Path | None:
         ax.set_ylabel("success (%)")
         ax.set_ylim(-5, 105)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = out / "budget_curve.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "budget_curve.png")
 
 
 def check_targets(cells) -> list[str]:

@@ -107,9 +107,8 @@ def ddim_step(eps_hat: Tensor, k: int, k_prev: int, x_k: Tensor, schedule: DDPMS
     Diffusion Policy runs on its robots; eta = 1: DDPM's ancestral step (the same x_prev as :func:`ddpm_step` for
     the same z, where nothing is clipped). With ``clip`` x0_hat is clamped to [-1, 1] and the network's eps_hat is
     kept as it is, as diffusers' DDIMScheduler does by default (``use_clipped_model_output=False``, what Diffusion
-    Policy calls). Re-deriving eps_hat from the clamped x0_hat instead (GLIDE's variant) was this function until
-    session 12: on the door's DP it raised the sampled chunks' error on held-out windows from 0.24 to 0.35 at 16
-    steps (0.41 at 100; docs/results.md, "DP's sampler")."""
+    Policy calls). Re-deriving eps_hat from the clamped x0_hat instead (GLIDE's variant) was this function before
+    ``a9a9504``; docs/results.md ("DP's sampler") has the closed-loop cells of both."""
     ab = schedule.alphas_cumprod
     ab_t = float(ab[k])
     ab_prev = float(ab[k_prev]) if k_prev >= 0 else 1.0
