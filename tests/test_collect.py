@@ -19,29 +19,32 @@ def _collect(out, n):
 
 def test_sigkill_then_resume(tmp_path):
     out = tmp_path / "drawer"
-    proc = subprocess.Popen(_collect(out, 3), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # ask for many more episodes than the kill can let finish: an episode takes about a second, so on
+    # a fast machine a small target could be done before the signal lands (a race CI once lost)
+    target = 40
+    proc = subprocess.Popen(_collect(out, target), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.time() + 240
-    # wait until the first episode is published, then kill while the second one is being simulated
+    # wait until the first episode is published, then kill while a later one is being simulated
     while time.time() < deadline:
         if (out / "manifest.json").exists() and EpisodeStore.open(out).num_episodes >= 1:
             break
-        time.sleep(0.2)
-    time.sleep(1.0)
+        time.sleep(0.1)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     store = EpisodeStore.open(out)
     n = store.num_episodes
-    assert 1 <= n < 3
+    assert 1 <= n < target
     for i in range(n):  # every stored episode is whole and loads (hash-checked)
         ep = store.episode(i)
         assert ep.batch_size[0] == store.episode_length(i)
-    done = subprocess.run(_collect(out, 3), capture_output=True, text=True, timeout=300)
+    # resume to one episode past the killed run (the rest of the 40 would only cost time)
+    done = subprocess.run(_collect(out, n + 1), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     summary = json.loads(done.stdout[done.stdout.index("{"):])
-    assert summary["already"] == n and summary["episodes"] == 3
+    assert summary["already"] == n and summary["episodes"] == n + 1
     store = EpisodeStore.open(out)
     seeds = sorted(store.episode_meta(i)["seed"] for i in range(store.num_episodes))
-    assert seeds == [0, 1, 2]  # resumed where it stopped, no seed twice
+    assert seeds == list(range(n + 1))  # resumed where it stopped, no seed twice
     assert (out / "stats.safetensors").is_file()
     store.verify()
 
