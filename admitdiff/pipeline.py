@@ -443,7 +443,7 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     bad = sorted(set(stages) - set(STAGES))
     if bad or not stages:
         raise UserError(f"stages must be a non-empty subset of {list(STAGES)}, got {list(stages)}")
-    from admitdiff.data.store import atomic_write_bytes
+    from admitdiff.fileio import atomic_write_bytes
     from admitdiff.evaluation.report import build_report
 
     if quiet:

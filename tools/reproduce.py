@@ -30,7 +30,7 @@ from pathlib import Path
 def main() -> None:
     from admitdiff import keys
     from admitdiff.evaluation.published import block, publish, shift_headings
-    from admitdiff.data.store import atomic_write_bytes
+    from admitdiff.fileio import atomic_write_bytes
     from admitdiff.evaluation.report import report_markdown
     from admitdiff.pipeline import EVALS, PRESETS, STAGES, run_study
 

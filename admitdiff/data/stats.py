@@ -24,8 +24,8 @@ from safetensors.torch import save as st_save
 from torch import Tensor
 
 from admitdiff import keys
-from admitdiff.data.store import (IMAGE_KEYS, MANIFEST_FILE, STATS_FILE, EpisodeStore, StoreCorruptError,
-                                  atomic_write_bytes)
+from admitdiff.data.store import IMAGE_KEYS, MANIFEST_FILE, STATS_FILE, EpisodeStore, StoreCorruptError
+from admitdiff.fileio import atomic_write_bytes
 from admitdiff.errors import one_line
 
 __all__ = ["compute_stats", "save_stats", "load_stats", "slice_stats", "stats_problem", "STAT_NAMES"]

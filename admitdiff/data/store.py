@@ -31,23 +31,20 @@ are added to every TensorDict the store returns.
 from __future__ import annotations
 
 import dataclasses
-import fcntl
-import hashlib
 import json
 import math
 import operator
 import os
 import shutil
 import time
-import uuid
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any, Callable, Mapping
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
 from admitdiff import keys
+from admitdiff.fileio import atomic_write_bytes, flock, fsync_path, owner_lock, sha256_file
 
 __all__ = [
     "EpisodeStore", "EpisodeMeta", "StoreCorruptError", "validate_episode",
@@ -230,85 +227,8 @@ def _schema_diff(expected: Mapping[str, Any], actual: Mapping[str, Any]) -> str:
     return "; ".join(lines)
 
 
-# ---- filesystem helpers -----------------------------------------------------------------------------------
-
-def _fsync_path(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old or the new file, never a partial one (temp file,
-    fsync, rename, fsync of the folder). The package's one atomic file write: stores, exports, results."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    _fsync_path(path.parent)
-
-
 def _atomic_write_json(path: Path, obj: Any) -> None:
     atomic_write_bytes(path, json.dumps(obj, indent=1, allow_nan=False).encode())
-
-
-def _sha256(path: Path) -> str:
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
-
-
-@contextmanager
-def _flock(path: Path, *, blocking: bool = True) -> Iterator[bool]:
-    """Exclusive ``fcntl.flock`` on ``path`` (created if needed); yields False if non-blocking and busy."""
-    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
-        except BlockingIOError:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-    finally:
-        os.close(fd)
-
-
-@contextmanager
-def _owner_lock(tmp_root: Path) -> Iterator[str]:
-    """Hold ``flock`` on a fresh ``<tmp_root>/<uuid>.lock``; yields the uuid naming the temp folder.
-
-    The inode check closes a race with a cleaner that grabbed and unlinked the new lock file between our
-    ``open`` and ``flock``: then the lock we hold is on an unlinked inode and we retry with a new name.
-    """
-    while True:
-        name = uuid.uuid4().hex
-        path = tmp_root / f"{name}.lock"
-        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            try:
-                same = os.stat(path).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                try:
-                    yield name
-                finally:
-                    path.unlink(missing_ok=True)
-                return
-        finally:
-            os.close(fd)
 
 
 # ---- the store ----------------------------------------------------------------------------------------------
@@ -338,7 +258,7 @@ class EpisodeStore:
             raise ValueError(f"rate_hz must be a positive finite number (Hz), got {rate_hz!r}")
         root = Path(root)
         root.mkdir(parents=True, exist_ok=True)
-        with _flock(root / LOCK_FILE):
+        with flock(root / LOCK_FILE):
             if (root / MANIFEST_FILE).exists():
                 if not exist_ok:
                     raise FileExistsError(f"an episode store already exists at {root}")
@@ -463,7 +383,7 @@ class EpisodeStore:
         self._check_sizes(index)
         if verify and index not in self._verified:
             for rel, rec in entry["files"].items():
-                digest = _sha256(ep_dir / rel)
+                digest = sha256_file(ep_dir / rel)
                 if digest != rec["sha256"]:
                     raise StoreCorruptError(ep_dir / rel, f"sha256 {digest} differs from the manifest's "
                                             f"{rec['sha256']} (bytes altered after writing)")
@@ -513,7 +433,7 @@ class EpisodeStore:
         tmp_root = self._root / TMP_DIR
         tmp_root.mkdir(exist_ok=True)
         # The owner lock is taken BEFORE the folder exists, so a cleaner never sees an unowned live folder.
-        with _owner_lock(tmp_root) as name:
+        with owner_lock(tmp_root) as name:
             tmp_dir = tmp_root / name
             try:
                 td.memmap(prefix=str(tmp_dir), num_threads=0)
@@ -521,13 +441,13 @@ class EpisodeStore:
                 files: dict[str, dict[str, Any]] = {}
                 for path in sorted(p for p in tmp_dir.rglob("*") if p.is_file()):
                     rel = path.relative_to(tmp_dir).as_posix()
-                    _fsync_path(path)
-                    files[rel] = {"size": path.stat().st_size, "sha256": _sha256(path)}
+                    fsync_path(path)
+                    files[rel] = {"size": path.stat().st_size, "sha256": sha256_file(path)}
                     if on_file_written is not None:
                         on_file_written(rel)
                 for sub in sorted((p for p in tmp_dir.rglob("*") if p.is_dir()), reverse=True):
-                    _fsync_path(sub)
-                _fsync_path(tmp_dir)
+                    fsync_path(sub)
+                fsync_path(tmp_dir)
                 index = self._publish(tmp_dir, td.batch_size[0], schema, meta, files, allow_duplicate_seed)
             finally:
                 shutil.rmtree(tmp_dir, ignore_errors=True)  # no-op once published (renamed away)
@@ -543,7 +463,7 @@ class EpisodeStore:
 
     def _publish(self, tmp_dir: Path, n_steps: int, schema: dict[str, Any], meta: EpisodeMeta,
                  files: dict[str, Any], allow_duplicate_seed: bool) -> int:
-        with _flock(self._root / LOCK_FILE):
+        with flock(self._root / LOCK_FILE):
             manifest = _read_manifest(self._root)   # fresh: another process may have published meanwhile
             self._manifest = manifest
             self._check_publishable(schema, meta.seed, allow_duplicate_seed)
@@ -554,7 +474,7 @@ class EpisodeStore:
                 shutil.rmtree(target)
             (self._root / EPISODES_DIR).mkdir(exist_ok=True)
             os.replace(tmp_dir, target)
-            _fsync_path(self._root / EPISODES_DIR)
+            fsync_path(self._root / EPISODES_DIR)
             new = dict(manifest)
             new["schema"] = schema
             new["episodes"] = manifest["episodes"] + [{
@@ -583,7 +503,7 @@ class EpisodeStore:
         tmp_root = self._root / TMP_DIR
         if tmp_root.is_dir():
             for lock in sorted(tmp_root.glob("*.lock")):
-                with _flock(lock, blocking=False) as acquired:
+                with flock(lock, blocking=False) as acquired:
                     if acquired:   # owner is gone (flock dies with its process, SIGKILL included)
                         shutil.rmtree(tmp_root / lock.stem, ignore_errors=True)
                         lock.unlink(missing_ok=True)
@@ -591,7 +511,7 @@ class EpisodeStore:
                 # Writers create the lock before the folder: a folder whose lock is gone is orphaned.
                 if not (tmp_root / f"{folder.name}.lock").exists():
                     shutil.rmtree(folder, ignore_errors=True)
-        with _flock(self._root / LOCK_FILE):
+        with flock(self._root / LOCK_FILE):
             self._manifest = _read_manifest(self._root)
             listed = {ep["dir"] for ep in self._manifest["episodes"]}
             ep_root = self._root / EPISODES_DIR

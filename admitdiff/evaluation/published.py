@@ -22,7 +22,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from admitdiff.data.store import atomic_write_bytes
+from admitdiff.fileio import atomic_write_bytes
 
 CELL_FILES = ("episodes.csv", "meta.json")
 # report.tables_markdown (a study's tables) | report.cells_table (one row per cell) | report.curve_table (success

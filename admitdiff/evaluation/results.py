@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from admitdiff.data.store import atomic_write_bytes
+from admitdiff.fileio import atomic_write_bytes
 from admitdiff.evaluation.metrics import wilson_interval
 
 EPISODE_FIELDS = ("seed", "success", "duration_s", "contact_fraction", "force_mean_n", "force_std_n",

@@ -33,7 +33,7 @@ from safetensors.torch import save as st_save
 from torch import Tensor
 
 from admitdiff import keys
-from admitdiff.data.store import atomic_write_bytes
+from admitdiff.fileio import atomic_write_bytes
 from admitdiff.errors import UserError, one_line
 from admitdiff.models.config import PolicyConfig
 from admitdiff.models.normalizer import MinMaxNormalizer

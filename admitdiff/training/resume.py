@@ -68,7 +68,7 @@ def read_tracking(run_dir: str | os.PathLike) -> dict[str, Any]:
 
 def write_tracking(run_dir: str | os.PathLike, versions: dict[str, Any]) -> None:
     """Record the loggers' versions (atomic write) for the next resume of this run."""
-    from admitdiff.data.store import atomic_write_bytes
+    from admitdiff.fileio import atomic_write_bytes
 
     Path(run_dir).mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(Path(run_dir) / TRACKING_FILE,
