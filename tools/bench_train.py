@@ -35,7 +35,7 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler
 
 from admitdiff import keys
 from admitdiff.data import EpisodeStore, window_buffer
-from admitdiff.data.synthetic import LOWDIM_KEYS, make_store
+from admitdiff.data.synthetic import make_store
 from admitdiff.models import AdmitDiffPolicy, PolicyConfig
 from admitdiff.models.normalizer import unit_stats
 from admitdiff.training.datamodule import WindowDataModule
