@@ -154,3 +154,19 @@ def test_a_cell_on_other_seeds_or_another_split_is_reported(tmp_path):
     assert len(problems) == 2
     assert any("drawer_cp" in p and "other world seeds" in p for p in problems)
     assert any("door" in p and "test split" in p for p in problems)
+
+
+def test_two_runs_of_one_cell_are_named_and_the_table_uses_the_last(tmp_path):
+    """A study's results and its budget curve passed together give two AdmitDiff door cells: the report says so
+    (naming both) and its success row is the second folder's, 1 of 2, not the first's 2 of 2."""
+    from admitdiff.evaluation.report import report_markdown
+
+    a, b = tmp_path / "results", tmp_path / "results_curve"
+    _cell(a / "door_admitdiff", "door", "admitdiff", [11, 13], [3.0, 3.0], [4.0, 6.0], 2)
+    _cell(b / "door_admitdiff_teacher2000", "door", "admitdiff", [11, 13], [3.0, 3.0], [4.0, 6.0], 1)
+    text = report_markdown([a, b], tmp_path / "rep")
+    assert "| AdmitDiff (ours) | 50% [9, 91] (n=2) | 50% |" in text   # Wilson 95 % of 1/2: [0.095, 0.905]
+    line = next(ln for ln in text.splitlines() if "2 runs" in ln)
+    assert "door/admitdiff" in line and str(a / "door_admitdiff") in line
+    assert line.endswith(f"the tables use the last, `{b / 'door_admitdiff_teacher2000'}`")
+    assert "## Missing or partial results" in text

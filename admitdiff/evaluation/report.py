@@ -64,6 +64,17 @@ def cells_of(runs: list[RunResults]) -> dict[tuple[str, str], RunResults]:
     return cells
 
 
+def duplicate_problems(runs: list[RunResults]) -> list[str]:
+    """One line per (task, method) given by more than one run (e.g. a study's results folder and its budget
+    curve's, passed together): the tables show the last one, which the line names."""
+    seen: dict[tuple[str, str], list[RunResults]] = {}
+    for r in runs:
+        if r.task and r.method:
+            seen.setdefault((r.task, r.method), []).append(r)
+    return [f"{t}/{m}: {len(rs)} runs ({', '.join(f'`{r.root}`' for r in rs)}); the tables use the last, "
+            f"`{rs[-1].root}`" for (t, m), rs in seen.items() if len(rs) > 1]
+
+
 def success_table(cells) -> str:
     tasks = [t for t in keys.TASKS if any(t == c[0] for c in cells)]
     methods = [m for m in METHODS if any(m == c[1] for c in cells)]
@@ -423,7 +434,7 @@ def tables_markdown(runs: list[RunResults], problems: list[str]) -> str:
     outside benchmarks, the targets and the problems met. ``evaluation.published`` regenerates exactly this
     from the committed per-episode files and compares."""
     mismatched = seed_problems(runs)
-    problems = problems + mismatched
+    problems = problems + mismatched + duplicate_problems(runs)
     cells = cells_of(runs)
     md = [seeds_line(runs, mismatched), ""]
     if any(t in keys.TASKS for t, _ in cells) or not cells:  # the paper's tasks (robosuite's are apart, below)
