@@ -25,6 +25,7 @@ import torch
 
 def main() -> None:
     from admitdiff import keys
+    from admitdiff.fileio import atomic_write_bytes
     from admitdiff.training.datamodule import WindowDataModule
     from admitdiff.training.diagnostics import sampled_mse
     from admitdiff.training.export import load_policy
@@ -63,9 +64,14 @@ def main() -> None:
     text = json.dumps(out, indent=1)
     print(text)
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text + "\n")
+        atomic_write_bytes(Path(args.out), (text + "\n").encode())
 
 
 if __name__ == "__main__":
-    main()
+    from admitdiff.errors import EXIT_USER_ERROR, UserError, one_line
+
+    try:
+        main()
+    except UserError as e:   # a user's mistake (a missing export or store): one line, status 2
+        print(f"dp_samplers: {one_line(e)}", file=sys.stderr)
+        raise SystemExit(EXIT_USER_ERROR) from None

@@ -55,24 +55,26 @@ def _fmt_rate(s: dict) -> str:
     return f"{100 * s['success_rate']:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}] (n={s['trials']})"
 
 
-def cells_of(runs: list[RunResults]) -> dict[tuple[str, str], RunResults]:
-    """The runs by (task, method); a later run of the same cell replaces an earlier one."""
-    cells = {}
+def _runs_by_cell(runs: list[RunResults]) -> dict[tuple[str, str], list[RunResults]]:
+    """Every run of each (task, method), in the order given."""
+    by_cell: dict[tuple[str, str], list[RunResults]] = {}
     for r in runs:
         if r.task and r.method:
-            cells[(r.task, r.method)] = r
-    return cells
+            by_cell.setdefault((r.task, r.method), []).append(r)
+    return by_cell
+
+
+def cells_of(runs: list[RunResults]) -> dict[tuple[str, str], RunResults]:
+    """The runs by (task, method); a later run of the same cell replaces an earlier one
+    (:func:`duplicate_problems` says so in the report)."""
+    return {cell: rs[-1] for cell, rs in _runs_by_cell(runs).items()}
 
 
 def duplicate_problems(runs: list[RunResults]) -> list[str]:
     """One line per (task, method) given by more than one run (e.g. a study's results folder and its budget
     curve's, passed together): the tables show the last one, which the line names."""
-    seen: dict[tuple[str, str], list[RunResults]] = {}
-    for r in runs:
-        if r.task and r.method:
-            seen.setdefault((r.task, r.method), []).append(r)
     return [f"{t}/{m}: {len(rs)} runs ({', '.join(f'`{r.root}`' for r in rs)}); the tables use the last, "
-            f"`{rs[-1].root}`" for (t, m), rs in seen.items() if len(rs) > 1]
+            f"`{rs[-1].root}`" for (t, m), rs in _runs_by_cell(runs).items() if len(rs) > 1]
 
 
 def success_table(cells) -> str:
