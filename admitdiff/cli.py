@@ -84,6 +84,11 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _force_limit(text: str) -> float | str:
+    """argparse type of ``--force-limit``: a force > 0 (N) or ``"off"``."""
+    return "off" if text.strip().lower() == "off" else _positive_float(text)
+
+
 def _cmd_assets(args: argparse.Namespace) -> int:
     from admitdiff.sim.assets import ensure_assets
 
@@ -181,7 +186,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                out=out, seed=args.seed, max_seconds=args.seconds, backend=args.backend,
                                address=args.address, split=args.split, num_steps=args.num_steps,
                                dp_inference=args.dp_inference, execute_points=args.execute_points,
-                               blend_points=args.blend, ensemble=args.ensemble, device=args.device)
+                               blend_points=args.blend, ensemble=args.ensemble, device=args.device,
+                               admittance_overrides=None if args.force_limit is None
+                               else {"force_limit_n": None if args.force_limit == "off" else args.force_limit})
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -337,6 +344,9 @@ def _add_eval_commands(sub) -> None:
     ev.add_argument("--ensemble", type=float, default=None, metavar="M",
                     help="ACT's temporal ensembling: every executed point the mean of every kept chunk's prediction "
                          "for its step, the k-th oldest weighted exp(-M k) (ACT: 0.01); default off")
+    ev.add_argument("--force-limit", type=_force_limit, default=None, metavar="N|off",
+                    help="the protective force limit (N) every controller backs off at, or 'off' (default: the "
+                         "task's admittance.force_limit_n); meta.json records the admittance config that ran")
     ev.add_argument("--dp-inference", choices=["ancestral", "ddim"], default=None,
                     help="sample a DP (DDPM) export with DDPM's ancestral steps or deterministic DDIM (with "
                          "--num-steps, e.g. 16) instead of its export's setting")

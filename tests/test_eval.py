@@ -33,6 +33,12 @@ def exported(tmp_path_factory):
     return root, out
 
 
+def _task_yaml(task):
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[1] / "conf" / "task" / f"{task}.yaml"
+
+
 def _eval(policy_dir, out, *extra):
     cmd = [sys.executable, "-m", "admitdiff.cli", "eval", "--task", "drawer", "--policy", str(policy_dir),
            "--trials", "2", "--out", str(out), *extra, *(() if "--log" in extra else ("--log", "none"))]
@@ -126,3 +132,34 @@ def test_execution_options_from_the_command_line(exported):
         bad = _eval(pol["admitdiff"], root / "res_bad_opts", "--trials", "1", *extra)
         assert bad.returncode == 2 and words in bad.stderr, (extra, bad.stderr[-2000:])
         assert "Traceback" not in bad.stderr
+
+
+def test_force_limit_override_reaches_every_worker(exported):
+    """``--force-limit``: the protective limit every env of the cell runs with. At 1 mN the limit acts whenever
+    the hand moves (the F/T sensor reads the hand's own inertia), in both workers' episodes; ``off`` never
+    triggers it; meta.json records the admittance config that ran; a bad value is one line, status 2."""
+    import csv
+
+    root, pol = exported
+
+    def hits(out):
+        with open(root / out / "episodes.csv") as f:
+            return [float(r["force_limit_hits"]) for r in csv.DictReader(f)]
+
+    res = _eval(pol["admitdiff"], root / "res_lim_low", "--workers", "2", "--seconds", "1", "--force-limit", "0.001")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert len(hits("res_lim_low")) == 2 and min(hits("res_lim_low")) > 0
+    meta = json.loads((root / "res_lim_low" / "meta.json").read_text())
+    assert meta["admittance"]["force_limit_n"] == 0.001 and meta["admittance_overrides"] == {"force_limit_n": 0.001}
+    import yaml
+
+    task_yaml = yaml.safe_load(_task_yaml("drawer").read_text())["admittance"]
+    assert {k: v for k, v in meta["admittance"].items() if k != "force_limit_n"} == \
+        {k: v for k, v in task_yaml.items() if k != "force_limit_n"}     # the rest is the task's own
+    res = _eval(pol["admitdiff"], root / "res_lim_off", "--workers", "2", "--seconds", "1", "--force-limit", "off")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert hits("res_lim_off") == [0.0, 0.0]
+    assert json.loads((root / "res_lim_off" / "meta.json").read_text())["admittance"]["force_limit_n"] is None
+    for bad_value in ("-3", "nan", "inf"):
+        bad = _eval(pol["admitdiff"], root / "res_lim_bad", "--trials", "1", "--force-limit", bad_value)
+        assert bad.returncode == 2 and "force" in bad.stderr.lower() and "Traceback" not in bad.stderr, bad.stderr

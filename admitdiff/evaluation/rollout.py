@@ -24,7 +24,9 @@ import functools
 import math
 import subprocess
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -55,12 +57,15 @@ def _git_commit() -> str | None:
 
 
 def _make_env(task: str, mode: str, action_horizon: int, cameras: tuple[str, ...], image_size: int,
-              max_seconds: float | None = None, episode_seeds: tuple[int, ...] = ()):
-    """The evaluation's env; its first resets use ``episode_seeds`` (its share of the evaluation's seeds)."""
+              max_seconds: float | None = None, admittance_overrides: dict | None = None,
+              episode_seeds: tuple[int, ...] = ()):
+    """The evaluation's env; its first resets use ``episode_seeds`` (its share of the evaluation's seeds).
+    ``admittance_overrides``: fields of the task's admittance config to replace (e.g. the protective limit)."""
     from admitdiff.envs import make_env
 
     env = make_env(task, mode=mode, action_horizon=action_horizon, low_dim=not cameras,
-                   cameras=cameras or None, image_size=image_size, max_seconds=max_seconds)
+                   cameras=cameras or None, image_size=image_size, max_seconds=max_seconds,
+                   admittance_overrides=admittance_overrides)
     env.base_env.schedule_episodes(episode_seeds)
     return env
 
@@ -299,7 +304,8 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
                  cameras: tuple[str, ...] = (), image_size: int = 96, num_steps: int | None = None,
                  progress: str | None = None, max_seconds: float | None = None, backend: str = "local",
                  address: str | None = None, report: dict | None = None, split: str = "dev",
-                 chunk_options: dict | None = None) -> list[list[TensorDictBase]]:
+                 chunk_options: dict | None = None,
+                 admittance_overrides: dict | None = None) -> list[list[TensorDictBase]]:
     """``trials`` episodes of an in-memory ``AdmitDiffPolicy`` on ``task`` through the chunk env, on the world
     seeds ``evaluation_seeds(seed, trials, split)`` (dealt to the workers by ``shares``), each episode its list of
     chunk steps, in seed order. ``backend``: ``"local"`` (a collector over a ``ParallelEnv`` of ``workers`` envs,
@@ -307,12 +313,13 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
     ``evaluation.ray_backend``; ``address``: a running cluster, None starts a local one). Either gives an
     episode the same seed and the same sampler noise (``ChunkPolicy``). ``report``: filled with what the backend
     observed (``workers_lost``, ``episodes_rerun``). ``progress``: a progress-bar label, or None for no bar.
-    ``chunk_options``: ``ChunkPolicy``'s execution options (``blend_points``, ``ensemble``; issue 23)."""
+    ``chunk_options``: ``ChunkPolicy``'s execution options (``blend_points``, ``ensemble``; issue 23).
+    ``admittance_overrides``: fields of the task's admittance config every env replaces (its protective limit)."""
     from torchrl.envs import ParallelEnv, SerialEnv
 
     ta = policy.config.action_horizon
     seeds = evaluation_seeds(seed, trials, split)
-    factory = functools.partial(_make_env, task, mode, ta, cameras, image_size, max_seconds)
+    factory = functools.partial(_make_env, task, mode, ta, cameras, image_size, max_seconds, admittance_overrides)
     seconds = probe_seconds(task) if max_seconds is None else max_seconds
     max_chunks = math.ceil(seconds / keys.POLICY_DT / ta) + 1
     episodes = EpisodeAssembler(seeds)
@@ -342,7 +349,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
              num_steps: int | None = None, max_seconds: float | None = None, backend: str = "local",
              address: str | None = None, split: str = "dev", dp_inference: str | None = None,
              execute_points: int | None = None, blend_points: int = 0, ensemble: float | None = None,
-             device: str = "cpu") -> dict:
+             device: str = "cpu", admittance_overrides: dict | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
     ``device``: where the policy runs (``"cuda"``: its batched forward passes on the GPU; the physics stays on
     the CPU workers; the sampler noise is drawn on the CPU either way, so both give the same episodes up to
@@ -353,7 +360,9 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     ``"ddim"`` instead of its export's setting (the same network, another sampler). Execution options of issue
     23 (off by default, the paper's execution): ``execute_points`` executes only the first n points of every
     chunk (To <= n <= the export's Ta) before predicting the next; ``blend_points`` / ``ensemble``: ``ChunkPolicy``'s
-    cross-fade of the overlap / ACT's temporal ensembling."""
+    cross-fade of the overlap / ACT's temporal ensembling. ``admittance_overrides``: fields of the task's
+    admittance config to replace in every env (``{"force_limit_n": None}``: no protective limit); meta.json
+    records the config that ran (``admittance``)."""
     if task not in keys.ALL_TASKS:
         raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
     if trials < 1 or workers < 1:
@@ -362,6 +371,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         raise UserError(f"unknown evaluation split {split!r}; choices are {list(SPLITS)}")
     if video and keys.is_robosuite(task):
         raise UserError(f"video: {task} runs without cameras here (robosuite tasks are low-dimensional)")
+    admittance = effective_admittance(task, admittance_overrides)
     policy_dir = Path(policy_dir)
     torch_device = _policy_device(device, backend)
     policy, export_cfg, (env_cams, image_size) = _load_checked(task, policy_dir, video)
@@ -386,7 +396,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     report: dict = {}
     episodes = run_episodes(task, policy, mode, trials, workers, seed, env_cams, image_size, num_steps,
                             f"eval {task}/{method}" if progress else None, max_seconds, backend, address, report, split,
-                            chunk_options)
+                            chunk_options, admittance_overrides)
     wall = time.perf_counter() - t0
     n_envs = min(workers, trials)
 
@@ -410,6 +420,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         "episode_seconds": probe_seconds(task) if max_seconds is None else max_seconds,
         "wall_s": round(wall, 1), "action_horizon": ta, "backend": backend, **report,
         "execution": {"execute_points": ta, "export_action_horizon": export_cfg.get("policy_config", {}).get("action_horizon"), **chunk_options},
+        "admittance": admittance, "admittance_overrides": dict(admittance_overrides or {}),
         "sampler": {"kind": policy.config.sampler, "num_steps": num_steps,
                     "ddpm": dataclasses.asdict(policy.config.ddpm)},
         "policy_batch": n_envs if backend == "local" else 1, "device": str(torch_device),
@@ -418,6 +429,20 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         else "wall time of one forward pass on a Ray worker (its own env's observation)",
         "policy_config": export_cfg, "torch": torch.__version__})
     return summary
+
+
+def effective_admittance(task: str, overrides: Mapping[str, Any] | None) -> dict:
+    """The task's admittance config (``conf/task/<task>.yaml``) with ``overrides``, validated (a bad field is a
+    one-line UserError naming it), as the plain dict meta.json records."""
+    from admitdiff.control.admittance import AdmittanceConfig
+    from admitdiff.envs import task_config
+
+    merged = dict(task_config(task).admittance, **(overrides or {}))
+    try:
+        AdmittanceConfig.from_dict(merged)
+    except ValueError as e:
+        raise UserError(f"eval: {e}") from None
+    return merged
 
 
 def _policy_device(device: str, backend: str) -> torch.device:
