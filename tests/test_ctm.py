@@ -185,3 +185,36 @@ def test_one_step_student_recovers_both_modes_and_improves_with_training():
     assert after["mean_err"] < 0.1, after
     assert after["far"] < 0.1, after
     assert after["far"] < before["far"] / 4 and after["mean_err"] < before["mean_err"] / 2
+
+
+@pytest.mark.parametrize("metric", ["l2", "pseudo_huber"])
+def test_score_metric_reaches_the_teacher_and_the_students_score_matching(metric, monkeypatch):
+    """``edm.score_metric`` is the distance of the teacher's L_DSM and of the student's L_DSM term (the
+    behaviour of each metric: tests/test_edm.py, tests/test_loss_modes.py); an unknown one is refused by name."""
+    from admitdiff.models import policy as policy_mod
+
+    seen = []
+    real = edm.edm_training_loss
+
+    def spy(*a, **kw):
+        seen.append(kw.get("metric"))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(policy_mod.edm_lib, "edm_training_loss", spy)
+    g = torch.Generator().manual_seed(0)
+    cfg = tiny_policy_config(sampler="teacher", edm=edm_config(score_metric=metric))
+    teacher = AdmitDiffPolicy(cfg)
+    teacher.set_stats(unit_stats(cfg.normalized_dims(), cfg.image_channels()))
+    batch = random_batch(cfg, 4, g)
+    assert torch.isfinite(teacher.compute_loss(batch, g)["loss"])
+    student = AdmitDiffPolicy.student_from_teacher(teacher)
+    assert torch.isfinite(student.distillation_loss(batch, teacher, student, g)["loss"])
+    assert seen == [metric, metric]
+    with pytest.raises(ValueError, match="edm.score_metric"):
+        edm_config(score_metric="l1")
+
+
+def edm_config(**kw):
+    from admitdiff.models.config import EDMConfig
+
+    return EDMConfig(**kw)

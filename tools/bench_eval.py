@@ -1,7 +1,13 @@
 """Benchmark the paper's evaluation cell: 20 trials of one task and one method with the one-step student,
 low-dimensional observations, 2 workers. Prints JSON (wall time, episodes/min, policy latency).
 
-    python tools/bench_eval.py [--policy EXPORT] [--task drawer] [--trials 20] [--workers 2] [--backend ray]
+    python tools/bench_eval.py [--policy EXPORT] [--task drawer] [--trials 20] [--workers 2[,8,...]]
+                               [--mode admittance|position] [--seconds S] [--backend ray]
+
+Several ``--workers`` counts measure one cell per count in the same run, on the same world seeds, and report
+each one's episodes per minute against the first count's, and whether every episode's outcome agreed (the
+sampler noise is drawn per episode, so only the batched forward passes' rounding differs). A network-bound
+policy (DP's 100 DDPM steps) amortises its forward pass over more envs than there are cores.
 
 ``--backend ray`` measures, in the same run and on the same episodes (the same seeds), the local path
 (a ``ParallelEnv`` of ``--workers`` envs) and Ray's (TorchRL's ``RayCollector`` on a local Ray cluster) with 1
@@ -45,12 +51,13 @@ def _untrained_student(task: str, root: Path) -> Path:
     return export_policy(pol, stats, root / "export")
 
 
-def _cell(task: str, policy: Path, trials: int, workers: int, out: Path, backend: str = "local") -> dict:
+def _cell(task: str, policy: Path, trials: int, workers: int, out: Path, backend: str = "local",
+          mode: str = "admittance", seconds: float | None = None) -> dict:
     from admitdiff.evaluation.rollout import evaluate
 
     t0 = time.perf_counter()
-    s = evaluate(task, policy, mode="admittance", trials=trials, workers=workers, out=out, progress=False,
-                 backend=backend)
+    s = evaluate(task, policy, mode=mode, trials=trials, workers=workers, out=out, progress=False,
+                 backend=backend, max_seconds=seconds)
     wall = time.perf_counter() - t0
     return {"backend": backend, "workers": workers, "wall_s": round(wall, 1),
             "episodes_per_min": round(60 * trials / wall, 2), "mean_episode_s_sim": round(s["duration_s"], 2),
@@ -71,22 +78,48 @@ def _ray_comparison(task: str, policy: Path, trials: int, workers: int, root: Pa
             if same else None, "target_ratio": 0.8}
 
 
+def _outcomes(out: Path) -> list[tuple[str, str]]:
+    import csv
+
+    with open(out / "episodes.csv") as f:
+        return [(r["seed"], r["outcome"]) for r in csv.DictReader(f)]
+
+
+def _worker_comparison(task: str, policy: Path, trials: int, counts: list[int], root: Path, mode: str,
+                       seconds: float | None) -> dict:
+    cells = [_cell(task, policy, trials, w, root / f"w{w}", mode=mode, seconds=seconds) for w in counts]
+    first = _outcomes(root / f"w{counts[0]}")
+    for c, w in zip(cells, counts):
+        c["episodes_per_min_vs_first"] = round(c["episodes_per_min"] / cells[0]["episodes_per_min"], 3)
+        c["outcomes_equal_first"] = _outcomes(root / f"w{w}") == first
+    return {"task": task, "trials": trials, "mode": mode, "cells": cells}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default=None)
     ap.add_argument("--task", default="drawer")
     ap.add_argument("--trials", type=int, default=20)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", default="2", help="envs of the cell, or several (2,8): one cell each")
+    ap.add_argument("--mode", choices=["admittance", "position"], default="admittance")
+    ap.add_argument("--seconds", type=float, default=None, help="episode time limit (default: the task's)")
     ap.add_argument("--backend", choices=["local", "ray"], default="local",
                     help="ray: compare Ray's workers with the local path in one run")
     args = ap.parse_args()
+    counts = [int(w) for w in args.workers.split(",")]
     with tempfile.TemporaryDirectory() as d:
         policy = Path(args.policy) if args.policy else _untrained_student(args.task, Path(d))
+        if len(counts) > 1:
+            out = _worker_comparison(args.task, policy, args.trials, counts, Path(d), args.mode, args.seconds)
+            print(json.dumps({**out, "trained_policy": bool(args.policy)}, indent=2))
+            return
+        args.workers = counts[0]
         if args.backend == "ray":
             out = _ray_comparison(args.task, policy, args.trials, args.workers, Path(d))
             print(json.dumps({**out, "trained_policy": bool(args.policy)}, indent=2))
             return
-        cell = _cell(args.task, policy, args.trials, args.workers, Path(d) / "results")
+        cell = _cell(args.task, policy, args.trials, args.workers, Path(d) / "results", mode=args.mode,
+                     seconds=args.seconds)
     print(json.dumps({"task": args.task, "trials": args.trials, "trained_policy": bool(args.policy), **cell,
                       "target_wall_s": 180}, indent=2))
 

@@ -167,6 +167,9 @@ class EDMConfig:
     num_steps: int = 100                 # Heun steps at inference (paper: 100 denoising steps)
     loss_weighting: Literal["edm", "none"] = "edm"  # see models/edm.py: EDM's lambda(sigma); none = unweighted
     huber_c: float = 0.005               # pseudo-Huber c = huber_c * sqrt(D_head) (paper Eq. L_DSM)
+    # score matching's metric (teacher's L_DSM, student's L_DSM): "l2" (EDM; unbiased for the posterior mean) or
+    # "pseudo_huber" (the paper's rho with c = huber_c sqrt(D_head); the default before 2ab3a76, for comparisons)
+    score_metric: Literal["l2", "pseudo_huber"] = "l2"
 
     def __post_init__(self) -> None:
         for name in ("sigma_min", "sigma_max", "sigma_data", "rho", "p_std", "huber_c"):
@@ -177,6 +180,7 @@ class EDMConfig:
             raise ValueError(f"edm.p_mean must be finite, got {self.p_mean}")
         _check_pos_int("edm.num_steps", self.num_steps)
         _check_choice("edm.loss_weighting", self.loss_weighting, ("edm", "none"))
+        _check_choice("edm.score_metric", self.score_metric, ("l2", "pseudo_huber"))
 
 
 @dataclass

@@ -189,7 +189,8 @@ class AdmitDiffPolicy(nn.Module):
         cond = self.net.encoder(nobs)
         if c.sampler == "teacher":
             per = edm_lib.edm_training_loss(self.denoise, x0, cond, c.head_slices, c.edm.sigma_data, c.edm.p_mean,
-                                            c.edm.p_std, c.edm.huber_c, c.edm.loss_weighting, mask, generator)
+                                            c.edm.p_std, c.edm.huber_c, c.edm.loss_weighting, mask, generator,
+                                            metric=c.edm.score_metric)
         else:
             per = ddpm_lib.ddpm_losses(self.eps, x0, cond, self.ddpm_schedule, c.head_slices, mask, generator)
         return _summarize(per, c.head_loss_weights)
@@ -221,7 +222,8 @@ class AdmitDiffPolicy(nn.Module):
             x0=x0, grid=grid, ode_steps_max=c.ctm.ode_steps_max, head_slices=c.head_slices, huber_c=e.huber_c,
             mask=mask, generator=generator)
         dsm = edm_lib.edm_training_loss(lambda x, sig, cd: self.g(x, sig, sig, cd), x0, cond, c.head_slices,
-                                        e.sigma_data, e.p_mean, e.p_std, e.huber_c, c.ctm.dsm_weighting, mask, generator)
+                                        e.sigma_data, e.p_mean, e.p_std, e.huber_c, c.ctm.dsm_weighting, mask, generator,
+                                        metric=e.score_metric)
         out_ctm = _summarize(ctm, c.head_loss_weights)
         out_dsm = _summarize(dsm, c.head_loss_weights)
         out = {"loss": c.ctm.k_ctm * out_ctm["loss"] + c.ctm.k_dsm * out_dsm["loss"],
