@@ -2,7 +2,8 @@
 low-dimensional observations, 2 workers. Prints JSON (wall time, episodes/min, policy latency).
 
     python tools/bench_eval.py [--policy EXPORT] [--task drawer] [--trials 20] [--workers 2[,8,...]]
-                               [--mode admittance|position] [--seconds S] [--backend ray]
+                               [--mode admittance|position] [--seconds S] [--execute-points N --ensemble M]
+                               [--backend ray]
 
 Several ``--workers`` counts measure one cell per count in the same run, on the same world seeds, and report
 each one's episodes per minute against the first count's, and whether every episode's outcome agreed (the
@@ -52,12 +53,12 @@ def _untrained_student(task: str, root: Path) -> Path:
 
 
 def _cell(task: str, policy: Path, trials: int, workers: int, out: Path, backend: str = "local",
-          mode: str = "admittance", seconds: float | None = None) -> dict:
+          mode: str = "admittance", seconds: float | None = None, execution: dict | None = None) -> dict:
     from admitdiff.evaluation.rollout import evaluate
 
     t0 = time.perf_counter()
     s = evaluate(task, policy, mode=mode, trials=trials, workers=workers, out=out, progress=False,
-                 backend=backend, max_seconds=seconds)
+                 backend=backend, max_seconds=seconds, **(execution or {}))
     wall = time.perf_counter() - t0
     return {"backend": backend, "workers": workers, "wall_s": round(wall, 1),
             "episodes_per_min": round(60 * trials / wall, 2), "mean_episode_s_sim": round(s["duration_s"], 2),
@@ -86,13 +87,14 @@ def _outcomes(out: Path) -> list[tuple[str, str]]:
 
 
 def _worker_comparison(task: str, policy: Path, trials: int, counts: list[int], root: Path, mode: str,
-                       seconds: float | None) -> dict:
-    cells = [_cell(task, policy, trials, w, root / f"w{w}", mode=mode, seconds=seconds) for w in counts]
+                       seconds: float | None, execution: dict) -> dict:
+    cells = [_cell(task, policy, trials, w, root / f"w{w}", mode=mode, seconds=seconds, execution=execution)
+             for w in counts]
     first = _outcomes(root / f"w{counts[0]}")
     for c, w in zip(cells, counts):
         c["episodes_per_min_vs_first"] = round(c["episodes_per_min"] / cells[0]["episodes_per_min"], 3)
         c["outcomes_equal_first"] = _outcomes(root / f"w{w}") == first
-    return {"task": task, "trials": trials, "mode": mode, "cells": cells}
+    return {"task": task, "trials": trials, "mode": mode, "execution": execution, "cells": cells}
 
 
 def main() -> None:
@@ -103,14 +105,18 @@ def main() -> None:
     ap.add_argument("--workers", default="2", help="envs of the cell, or several (2,8): one cell each")
     ap.add_argument("--mode", choices=["admittance", "position"], default="admittance")
     ap.add_argument("--seconds", type=float, default=None, help="episode time limit (default: the task's)")
+    ap.add_argument("--execute-points", type=int, default=None, help="as admitdiff eval's (default: the export's Ta)")
+    ap.add_argument("--ensemble", type=float, default=None, help="as admitdiff eval's (default: off)")
     ap.add_argument("--backend", choices=["local", "ray"], default="local",
                     help="ray: compare Ray's workers with the local path in one run")
     args = ap.parse_args()
     counts = [int(w) for w in args.workers.split(",")]
+    execution = {"execute_points": args.execute_points, "ensemble": args.ensemble}
     with tempfile.TemporaryDirectory() as d:
         policy = Path(args.policy) if args.policy else _untrained_student(args.task, Path(d))
         if len(counts) > 1:
-            out = _worker_comparison(args.task, policy, args.trials, counts, Path(d), args.mode, args.seconds)
+            out = _worker_comparison(args.task, policy, args.trials, counts, Path(d), args.mode, args.seconds,
+                                     execution)
             print(json.dumps({**out, "trained_policy": bool(args.policy)}, indent=2))
             return
         args.workers = counts[0]
@@ -119,7 +125,7 @@ def main() -> None:
             print(json.dumps({**out, "trained_policy": bool(args.policy)}, indent=2))
             return
         cell = _cell(args.task, policy, args.trials, args.workers, Path(d) / "results", mode=args.mode,
-                     seconds=args.seconds)
+                     seconds=args.seconds, execution=execution)
     print(json.dumps({"task": args.task, "trials": args.trials, "trained_policy": bool(args.policy), **cell,
                       "target_wall_s": 180}, indent=2))
 
