@@ -11,7 +11,7 @@ import torch
 from admitdiff import keys
 from admitdiff.models.normalizer import unit_stats
 from admitdiff.models import AdmitDiffPolicy, CTMConfig, PolicyConfig, UNetConfig, ctm, edm
-from admitdiff.models.config import EncoderConfig
+from admitdiff.models.config import EDMConfig, EncoderConfig
 from diffusion_toy import (HEADS, SIGMA_MAX, SIGMA_MIN, ToyNet, distill, jump_fn, mode_stats, one_step, sample_data,
                            teacher_denoiser, trained_teacher)
 
@@ -202,7 +202,7 @@ def test_score_metric_reaches_the_teacher_and_the_students_score_matching(metric
 
     monkeypatch.setattr(policy_mod.edm_lib, "edm_training_loss", spy)
     g = torch.Generator().manual_seed(0)
-    cfg = tiny_policy_config(sampler="teacher", edm=edm_config(score_metric=metric))
+    cfg = tiny_policy_config(sampler="teacher", edm=EDMConfig(score_metric=metric))
     teacher = AdmitDiffPolicy(cfg)
     teacher.set_stats(unit_stats(cfg.normalized_dims(), cfg.image_channels()))
     batch = random_batch(cfg, 4, g)
@@ -211,10 +211,4 @@ def test_score_metric_reaches_the_teacher_and_the_students_score_matching(metric
     assert torch.isfinite(student.distillation_loss(batch, teacher, student, g)["loss"])
     assert seen == [metric, metric]
     with pytest.raises(ValueError, match="edm.score_metric"):
-        edm_config(score_metric="l1")
-
-
-def edm_config(**kw):
-    from admitdiff.models.config import EDMConfig
-
-    return EDMConfig(**kw)
+        EDMConfig(score_metric="l1")

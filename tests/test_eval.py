@@ -33,12 +33,6 @@ def exported(tmp_path_factory):
     return root, out
 
 
-def _task_yaml(task):
-    from pathlib import Path
-
-    return Path(__file__).resolve().parents[1] / "conf" / "task" / f"{task}.yaml"
-
-
 def _eval(policy_dir, out, *extra):
     cmd = [sys.executable, "-m", "admitdiff.cli", "eval", "--task", "drawer", "--policy", str(policy_dir),
            "--trials", "2", "--out", str(out), *extra, *(() if "--log" in extra else ("--log", "none"))]
@@ -153,7 +147,9 @@ def test_force_limit_override_reaches_every_worker(exported):
     assert meta["admittance"]["force_limit_n"] == 0.001 and meta["admittance_overrides"] == {"force_limit_n": 0.001}
     import yaml
 
-    task_yaml = yaml.safe_load(_task_yaml("drawer").read_text())["admittance"]
+    from admitdiff.sim.tasks.base import CONF_DIR
+
+    task_yaml = yaml.safe_load((CONF_DIR / "drawer.yaml").read_text())["admittance"]
     assert {k: v for k, v in meta["admittance"].items() if k != "force_limit_n"} == \
         {k: v for k, v in task_yaml.items() if k != "force_limit_n"}     # the rest is the task's own
     res = _eval(pol["admitdiff"], root / "res_lim_off", "--workers", "2", "--seconds", "1", "--force-limit", "off")

@@ -79,11 +79,10 @@ def _ray_comparison(task: str, policy: Path, trials: int, workers: int, root: Pa
             if same else None, "target_ratio": 0.8}
 
 
-def _outcomes(out: Path) -> list[tuple[str, str]]:
-    import csv
+def _outcomes(out: Path) -> list[tuple[int, str]]:
+    from admitdiff.evaluation.results import read_episodes_csv
 
-    with open(out / "episodes.csv") as f:
-        return [(r["seed"], r["outcome"]) for r in csv.DictReader(f)]
+    return [(r["seed"], r["outcome"]) for r in read_episodes_csv(out / "episodes.csv")]
 
 
 def _worker_comparison(task: str, policy: Path, trials: int, counts: list[int], root: Path, mode: str,
