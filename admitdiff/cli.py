@@ -89,6 +89,30 @@ def _force_limit(text: str) -> float | str:
     return "off" if text.strip().lower() == "off" else _positive_float(text)
 
 
+def _admittance_field(text: str) -> tuple[str, object]:
+    """argparse type of ``--admittance``: ``FIELD=VALUE``, the value read as YAML (``stiffness=[3000,1000,1000]``,
+    ``max_speed_m_s=0.2``, ``force_limit_n=null``); the field and the value are checked by ``AdmittanceConfig``."""
+    import yaml
+
+    field, sep, value = text.partition("=")
+    if not sep or not field.strip():
+        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE (e.g. stiffness=[3000,1000,1000]), got {text!r}")
+    try:
+        return field.strip(), yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise argparse.ArgumentTypeError(f"{field.strip()}: {value!r} is not a YAML value") from None
+
+
+def _admittance_overrides(args: argparse.Namespace) -> dict | None:
+    """``--admittance`` fields and ``--force-limit`` as one mapping of the task's admittance config to replace."""
+    overrides = dict(args.admittance or ())
+    if args.force_limit is not None:
+        if "force_limit_n" in overrides:
+            raise UserError("eval: --force-limit and --admittance force_limit_n=... both set the limit; give one")
+        overrides["force_limit_n"] = None if args.force_limit == "off" else args.force_limit
+    return overrides or None
+
+
 def _cmd_assets(args: argparse.Namespace) -> int:
     from admitdiff.sim.assets import ensure_assets
 
@@ -172,6 +196,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from admitdiff.evaluation.tracking import log_evaluation
     from admitdiff.keys import task_slug
 
+    overrides = _admittance_overrides(args)
     cells = _eval_cells(args)
     cluster = contextlib.nullcontext()
     if args.backend == "ray":
@@ -187,8 +212,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                address=args.address, split=args.split, num_steps=args.num_steps,
                                dp_inference=args.dp_inference, execute_points=args.execute_points,
                                blend_points=args.blend, ensemble=args.ensemble, device=args.device,
-                               admittance_overrides=None if args.force_limit is None
-                               else {"force_limit_n": None if args.force_limit == "off" else args.force_limit})
+                               admittance_overrides=overrides)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -246,7 +270,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if args.trials:
         preset = dataclasses.replace(preset, trials=args.trials)
     if args.workers:
-        preset = dataclasses.replace(preset, workers=args.workers)
+        preset = dataclasses.replace(preset, workers=args.workers, dp_workers=None)
     out = args.out or f"runs/{args.preset}{'_lowdim' if preset.low_dim else ''}"
     t0 = time.perf_counter()
     print(f"admitdiff demo: preset {preset.name!r}, task {args.task}, observations {args.obs}, output {out}")
@@ -347,6 +371,10 @@ def _add_eval_commands(sub) -> None:
     ev.add_argument("--force-limit", type=_force_limit, default=None, metavar="N|off",
                     help="the protective force limit (N) every controller backs off at, or 'off' (default: the "
                          "task's admittance.force_limit_n); meta.json records the admittance config that ran")
+    ev.add_argument("--admittance", type=_admittance_field, action="append", metavar="FIELD=VALUE",
+                    help="replace a field of the task's admittance config in every env, the value as YAML (e.g. "
+                         "stiffness=[3000,1000,1000] for per-axis N/m, damping=...); repeatable; meta.json "
+                         "records the config that ran")
     ev.add_argument("--dp-inference", choices=["ancestral", "ddim"], default=None,
                     help="sample a DP (DDPM) export with DDPM's ancestral steps or deterministic DDIM (with "
                          "--num-steps, e.g. 16) instead of its export's setting")

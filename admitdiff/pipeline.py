@@ -80,6 +80,11 @@ class Preset:
     execute_points: int | None = 3
     ensemble: float | None = 0.01
     workers: int = 2                 # collection and evaluation processes
+    # DP's evaluation cell only (None: ``workers``): its 100-step sampler makes the cell network-bound, and one
+    # batched forward pass over more envs costs little more (8 envs on the 2 cores ran 1.56x the episodes per
+    # minute of 2: docs/bench/issue18/dp_workers_insertion.json). An episode's world seed and sampler noise do
+    # not depend on the worker count (``rollout.run_episodes``). Local backend only; ``--workers`` sets every cell's
+    dp_workers: int | None = None
     steps: dict[str, int] = field(default_factory=lambda: {"admitdiff_teacher": 3000, "admitdiff_student": 1500,
                                                            "dp": 3000, "cp_teacher": 3000, "cp_student": 1500})
     batch_size: int = 128
@@ -110,8 +115,9 @@ class Preset:
                 raise ValueError(f"Preset.steps: unknown training run {k!r}; choices are {list(TRAININGS)}")
         if self.logger not in ("wandb", "csv", "tensorboard"):
             raise ValueError(f"Preset.logger must be wandb, csv or tensorboard, got {self.logger!r}")
-        if self.episodes < 1 or self.trials < 1 or self.test_trials < 1 or self.workers < 1:
-            raise ValueError("Preset.episodes, trials, test_trials and workers must be >= 1")
+        if self.episodes < 1 or self.trials < 1 or self.test_trials < 1 or self.workers < 1 or \
+                (self.dp_workers is not None and self.dp_workers < 1):
+            raise ValueError("Preset.episodes, trials, test_trials, workers and dp_workers must be >= 1")
         if (self.execute_points is not None and self.execute_points < 1) or \
                 (self.ensemble is not None and not self.ensemble >= 0):
             raise ValueError(f"Preset.execute_points must be >= 1 and ensemble >= 0 (or None), got "
@@ -135,16 +141,16 @@ PRESETS = {
     "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
                           "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
-    "smoke": Preset("smoke", episodes=2, trials=2, test_trials=2, workers=1, batch_size=32, unet_down_dims=(16, 32),
-                    lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
+    "smoke": Preset("smoke", episodes=2, trials=2, test_trials=2, workers=1, dp_workers=2, batch_size=32,
+                    unet_down_dims=(16, 32), lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     vision_encoder={"widths": (8, 16), "blocks": (1, 1), "num_keypoints": 8, "image_feature_dim": 16},
                     steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,
                            "cp_student": 2}),
     "full": Preset("full", execute_points=None, ensemble=None, vision_encoder={}),
 }
 # the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget, the
-# paper's protocol of 50 demonstrations and 20 trials per method
-PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=50, trials=20,
+# paper's protocol of 50 demonstrations and 20 trials per method; DP's cells on 8 envs (``Preset.dp_workers``)
+PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=50, trials=20, dp_workers=8,
                                        steps=dict(PRESETS["demo"].steps))
 # the study with 3x the steps for every teacher and DP (students unchanged): on insertion the AdmitDiff teacher at
 # 6000 steps took its student from 0 to 40 % (docs/results.md); ~30 min of training per task on 2 cores
@@ -418,7 +424,10 @@ def _evaluate_cell(task: str, method: str, export: Path, preset: Preset, out: Pa
 
     options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if method == "dp" else {}
     options.update(execute_points=preset.execute_points, ensemble=preset.ensemble)   # every method alike
-    evaluate(task, export, mode=EVALS[method][1], workers=preset.workers, device="auto",
+    # DP's own count batches its forward passes over local envs (a Ray worker runs its own policy copy)
+    dp_own = method == "dp" and backend == "local" and preset.dp_workers
+    workers = preset.dp_workers if dp_own else preset.workers
+    evaluate(task, export, mode=EVALS[method][1], workers=workers, device="auto",
              trials=preset.trials_for(split), out=out, video=not keys.is_robosuite(task),
              progress=not quiet, backend=backend, address=address, split=split, **options)
 

@@ -40,6 +40,12 @@ def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
     dp_meta = json.loads((out / "results" / "drawer_dp" / "meta.json").read_text())
     assert dp_meta["sampler"]["kind"] == "ddpm" and dp_meta["sampler"]["num_steps"] == 100
     assert dp_meta["sampler"]["ddpm"]["inference"] == "ancestral"
+    # ... on its own worker count (Preset.dp_workers: smoke's 2), every other cell on the preset's 1; the same
+    # world seeds whatever the count
+    assert dp_meta["workers"] == dp_meta["policy_batch"] == 2
+    for method in ("cp", "admitdiff_wo_fc", "admitdiff"):
+        meta = json.loads((out / "results" / f"drawer_{method}" / "meta.json").read_text())
+        assert meta["workers"] == 1 and meta["episode_seeds"] == dp_meta["episode_seeds"]
     assert json.loads((out / "results" / "drawer_cp" / "meta.json").read_text())["sampler"]["num_steps"] is None
     # every method executes its chunks alike: 3 points each, ACT's temporal ensembling (Preset.execute_points)
     for method in ("dp", "cp", "admitdiff_wo_fc", "admitdiff"):

@@ -159,3 +159,40 @@ def test_force_limit_override_reaches_every_worker(exported):
     for bad_value in ("-3", "nan", "inf"):
         bad = _eval(pol["admitdiff"], root / "res_lim_bad", "--trials", "1", "--force-limit", bad_value)
         assert bad.returncode == 2 and "force" in bad.stderr.lower() and "Traceback" not in bad.stderr, bad.stderr
+
+
+def test_admittance_fields_override_every_worker(exported):
+    """``--admittance FIELD=VALUE``: any field of the task's admittance config in every env of the cell. The speed
+    clamp bounds the command's change per 2 ms substep by max_speed_m_s * dt (the closed form of the clamp, which
+    nothing in the loop overrides): at 1 mm/s every consecutive step of both workers' 500 Hz ``pos_cmd`` trace is
+    within 2 um, where the task's own 0.3 m/s lets the untrained policy move faster. Per-axis gains as YAML lists
+    reach meta.json; an unknown field, a malformed one and a clash with --force-limit are one line, status 2."""
+    import numpy as np
+
+    root, pol = exported
+
+    def max_step(out):
+        """The largest |pos_cmd[k+1] - pos_cmd[k]| (m) over both episodes, less the traces' storage rounding."""
+        steps = []
+        for f in sorted((root / out / "traces").glob("*.npz")):
+            p = np.load(f)["pos_cmd"]
+            rounding = np.sqrt(3) * np.spacing(np.abs(p).max().astype(p.dtype))   # one ulp per axis (float32)
+            steps.append(np.linalg.norm(np.diff(p.astype(np.float64), axis=0), axis=1).max() - rounding)
+        assert len(steps) == 2
+        return max(steps)
+
+    res = _eval(pol["admitdiff"], root / "res_adm_slow", "--workers", "2", "--seconds", "1",
+                "--admittance", "max_speed_m_s=0.001", "--admittance", "stiffness=[3000, 1000, 1000]")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert max_step("res_adm_slow") <= 0.001 * 0.002 * (1 + 1e-6)
+    meta = json.loads((root / "res_adm_slow" / "meta.json").read_text())
+    assert meta["admittance_overrides"] == {"max_speed_m_s": 0.001, "stiffness": [3000, 1000, 1000]}
+    assert meta["admittance"]["stiffness"] == [3000, 1000, 1000] and meta["admittance"]["damping"] == 550.0
+    res = _eval(pol["admitdiff"], root / "res_adm_default", "--workers", "2", "--seconds", "1")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert max_step("res_adm_default") > 10 * 0.001 * 0.002        # the bound above is the override's, not the task's
+    for extra, words in ((("--admittance", "stifness=3"), "stifness"), (("--admittance", "stiffness"), "FIELD=VALUE"),
+                         (("--admittance", "stiffness=[1, 2]"), "stiffness"),
+                         (("--admittance", "force_limit_n=20", "--force-limit", "30"), "both set the limit")):
+        bad = _eval(pol["admitdiff"], root / "res_adm_bad", "--trials", "1", *extra)
+        assert bad.returncode == 2 and words in bad.stderr and "Traceback" not in bad.stderr, (extra, bad.stderr)

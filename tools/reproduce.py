@@ -52,7 +52,8 @@ def main() -> None:
     ap.add_argument("--backend", choices=["local", "ray"], default="local",
                     help="where the evaluation cells run: local ParallelEnv workers or a Ray cluster (docs/distributed.md)")
     ap.add_argument("--address", default=None, help="with --backend ray: a running cluster (auto, HOST:PORT)")
-    ap.add_argument("--workers", type=int, default=None, help="collection and evaluation workers (default: the preset's)")
+    ap.add_argument("--workers", type=int, default=None, help="collection and evaluation workers, every cell "
+                    "(default: the preset's; study and long evaluate DP on 8)")
     ap.add_argument("--split", choices=["dev", "test"], default="dev",
                     help="evaluation seeds: dev (tuning, the default) or test (the final tables only: held-out "
                          "world seeds, cells in <out>/results_test)")
@@ -68,6 +69,8 @@ def main() -> None:
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
     preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision,
                                  workers=args.workers or PRESETS[args.preset].workers)
+    if args.workers:   # every cell's count, DP's too
+        preset = dataclasses.replace(preset, dp_workers=None)
     t0 = time.perf_counter()
     res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods),
                     backend=args.backend, address=args.address, split=args.split)
