@@ -8,16 +8,18 @@ The teacher's probability-flow ODE (paper Eq. dA_t/dt, EDM Eq. 3 with sigma(t) =
 with the preconditioned denoiser (EDM Eq. 7, Table 1 "Ours"):
     D(x; sigma) = c_skip(sigma) x + c_out(sigma) F(c_in(sigma) x; c_noise(sigma))
 
-Loss (score matching, ``edm_training_loss``): EDM's weighted L2, lambda(sigma) ||D(A_0 + sigma n; sigma) - A_0||^2
-(EDM Eq. 2 and Table 1), computed PER SAMPLE and PER HEAD as the sum over the head's (T, D_h) block (padded steps
-masked out); heads are summed with weights (unit weights: exactly EDM's loss over the chunk). Its minimiser is the
-posterior MEAN E[A_0 | A_t], which is what the PF-ODE needs: the ODE then carries the data's mode weights.
-The paper's pseudo-Huber rho(x, y) = sqrt(||x - y||^2 + c^2) - c with c = 0.005 sqrt(D) is ~||x - y|| for all but
-tiny errors; as a score-matching loss it estimates the conditional MEDIAN instead (on an asymmetric two-mode toy
-the teacher put far more mass on the majority mode than the data, tests/test_loss_modes.py), so it is kept only
-where CTM and Consistency Policy use it: the consistency term L_CTM (``ctm.ctm_losses``, ``head_losses``), whose
-target is a deterministic function of the student's input (the teacher's ODE), so median and mean coincide there.
-``metric="pseudo_huber"`` keeps the old behaviour for comparisons.
+Loss (score matching, ``edm_training_loss``), computed PER SAMPLE and PER HEAD over the head's (T, D_h) block
+(padded steps masked out); heads are summed with weights. Two metrics (``EDMConfig.score_metric``):
+- ``"l2"``: EDM's weighted L2, lambda(sigma) ||D(A_0 + sigma n; sigma) - A_0||^2 (EDM Eq. 2 and Table 1; unit head
+  weights: exactly EDM's loss over the chunk). Its minimiser is the posterior MEAN E[A_0 | A_t], which the PF-ODE
+  needs to carry the data's mode weights (tests/test_loss_modes.py).
+- ``"pseudo_huber"`` (the study's default): the paper's rho(x, y) = sqrt(||x - y||^2 + c^2) - c, c = 0.005 sqrt(D)
+  (Eq. L_DSM), with lambda(sigma) inside. ~||x - y|| for all but tiny errors, it estimates the conditional MEDIAN
+  (on an asymmetric two-mode toy the teacher put far more mass on the majority mode than the data), which biases
+  mode weights but, measured on the five tasks' development seeds, succeeds as often or more at lower peak forces
+  (insertion 7/20 against L2's 0/20; docs/results.md, "The score-matching loss").
+The consistency term L_CTM always uses pseudo-Huber (``ctm.ctm_losses``, ``head_losses``), as CTM and Consistency
+Policy do: its target is a deterministic function of the student's input, so median and mean coincide there.
 
 Weighting (``EDMConfig.loss_weighting``). Default ``"edm"``: EDM's lambda(sigma) = 1 / c_out^2 (Table 1), i.e.
 unweighted L2 on the network output F. Option ``"none"``: unweighted in data space (the paper's L_DSM read
@@ -143,9 +145,9 @@ def edm_training_loss(denoiser: DenoiserFn, x0: Tensor, cond: object, head_slice
     Returns per-head (B,) losses (normalized action units squared).
 
     ``denoiser(x, sigma, cond)`` is any D(x; sigma) (the teacher, or the CTM student's g at s = t).
-    ``metric``: "l2" (default; unbiased for the posterior mean) or "pseudo_huber" (the paper's rho with
-    c = huber_c sqrt(D_head), weight inside the metric; a median estimator, kept for comparisons only).
-    ``huber_c`` is used by "pseudo_huber" only."""
+    ``metric``: "l2" (this function's default; unbiased for the posterior mean) or "pseudo_huber" (the paper's
+    rho with c = huber_c sqrt(D_head), weight inside the metric; a median estimator; the policies' default is
+    ``EDMConfig.score_metric``'s). ``huber_c`` is used by "pseudo_huber" only."""
     if weighting not in ("edm", "none"):
         raise ValueError(f"weighting must be 'edm' or 'none', got {weighting!r}")
     if metric not in ("l2", "pseudo_huber"):
