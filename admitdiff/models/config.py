@@ -168,10 +168,10 @@ class EDMConfig:
     loss_weighting: Literal["edm", "none"] = "edm"  # see models/edm.py: EDM's lambda(sigma); none = unweighted
     huber_c: float = 0.005               # pseudo-Huber c = huber_c * sqrt(D_head) (paper Eq. L_DSM)
     # score matching's metric (teacher's L_DSM, student's L_DSM): "pseudo_huber" (the paper's rho with
-    # c = huber_c sqrt(D_head)) or "l2" (EDM; unbiased for the posterior mean, the default from 2ab3a76 to
-    # c7dbe94). Chosen on the five tasks' development seeds (docs/results.md, "The score-matching loss"): the
+    # c = huber_c sqrt(D_head)) or "l2" (EDM; unbiased for the posterior mean, the default from 2ab3a76 until
+    # 40089ce). Chosen on the five tasks' development seeds (docs/results.md, "The score-matching loss"): the
     # pseudo-Huber teachers succeed as often or more (insertion 7 vs 0 of 20, wipe 15 vs 13, drawer 20 vs 20, door
-    # 15 vs 18, draw 0 vs 0) at lower peak forces on every task
+    # 15 vs 18, draw 0 vs 0) at a median peak force no higher on any task
     score_metric: Literal["l2", "pseudo_huber"] = "pseudo_huber"
 
     def __post_init__(self) -> None:

@@ -16,7 +16,7 @@ Loss (score matching, ``edm_training_loss``), computed PER SAMPLE and PER HEAD o
 - ``"pseudo_huber"`` (the study's default): the paper's rho(x, y) = sqrt(||x - y||^2 + c^2) - c, c = 0.005 sqrt(D)
   (Eq. L_DSM), with lambda(sigma) inside. ~||x - y|| for all but tiny errors, it estimates the conditional MEDIAN
   (on an asymmetric two-mode toy the teacher put far more mass on the majority mode than the data), which biases
-  mode weights but, measured on the five tasks' development seeds, succeeds as often or more at lower peak forces
+  mode weights but, measured on the five tasks' development seeds, succeeds as often or more at no higher peak forces
   (insertion 7/20 against L2's 0/20; docs/results.md, "The score-matching loss").
 The consistency term L_CTM always uses pseudo-Huber (``ctm.ctm_losses``, ``head_losses``), as CTM and Consistency
 Policy do: its target is a deterministic function of the student's input, so median and mean coincide there.
