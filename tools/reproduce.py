@@ -43,7 +43,9 @@ def main() -> None:
     ap.add_argument("--vision", action="store_true", help="train on camera images instead of object state")
     ap.add_argument("--out", default=None, help="study folder (default runs/study, with --vision runs/study_vision)")
     ap.add_argument("--results-md", default=None,
-                    help="generated results file (default docs/results_study.md, with --vision _vision.md)")
+                    help="generated results file (default docs/results_study.md, with --vision _vision.md); "
+                         "a docs/results_<name>.md publishes its cells and media as docs/results/<name>, "
+                         "docs/media/<name>")
     ap.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),
                     help="run only these stages (e.g. collect train now, eval later; curve: the budget curve of a "
                          "preset that keeps teacher checkpoints, `long`); finished cells are skipped")
@@ -66,6 +68,7 @@ def main() -> None:
     if args.check or args.regenerate:
         sys.exit(check_or_regenerate(args.regenerate))
     args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
+    named = args.results_md is not None   # its cells and media are published under its own name
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
     preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision,
                                  workers=args.workers or PRESETS[args.preset].workers)
@@ -79,7 +82,12 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     # the plots and the first video of each cell, copied next to the results file, with links that work there
     results_md = Path(args.results_md)
-    name = f"{preset.name}{'_vision' if args.vision else ''}{'_test' if args.split == 'test' else ''}"
+    # docs/results/<name>, docs/media/<name>: a results file named results_<name>.md gives its own name
+    # (results_long_test_ph.md -> long_test_ph), so two studies of one preset and split never overwrite each
+    # other's cells; any other file the preset's and split's (study, study_test, long_vision, ...)
+    stem = results_md.stem
+    name = stem[len("results_"):] if named and stem.startswith("results_") and len(stem) > len("results_") else \
+        f"{preset.name}{'_vision' if args.vision else ''}{'_test' if args.split == 'test' else ''}"
     media = results_md.parent / "media" / name   # plots and videos; the split's own (a test run keeps the dev media)
     report = report_markdown([res["results"]], media, videos_per_cell=1, copy_videos=True, tables=False,
                              link_prefix=Path(os.path.relpath(media, results_md.parent)).as_posix() + "/")
