@@ -270,7 +270,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if args.trials:
         preset = dataclasses.replace(preset, trials=args.trials)
     if args.workers:
-        preset = dataclasses.replace(preset, workers=args.workers, dp_workers=None)
+        preset = preset.with_workers(args.workers)
     out = args.out or f"runs/{args.preset}{'_lowdim' if preset.low_dim else ''}"
     t0 = time.perf_counter()
     print(f"admitdiff demo: preset {preset.name!r}, task {args.task}, observations {args.obs}, output {out}")

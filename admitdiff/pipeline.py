@@ -105,6 +105,11 @@ class Preset:
     # resume point): the budget curve distils and evaluates a student from each (``pipeline_curve``)
     keep_teacher_every: int | None = None
 
+    def with_workers(self, workers: int) -> "Preset":
+        """This preset with ``workers`` processes for collection and for every evaluation cell, DP's too (a
+        user's ``--workers``: their machine, not the CPU presets' DP batching)."""
+        return dataclasses.replace(self, workers=workers, dp_workers=None)
+
     def trials_for(self, split: str) -> int:
         """Evaluation episodes per cell on ``split``: ``test_trials`` on the held-out test seeds, else ``trials``."""
         return self.test_trials if split == "test" else self.trials

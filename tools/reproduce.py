@@ -70,10 +70,9 @@ def main() -> None:
     args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
     named = args.results_md is not None   # its cells and media are published under its own name
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
-    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision,
-                                 workers=args.workers or PRESETS[args.preset].workers)
-    if args.workers:   # every cell's count, DP's too
-        preset = dataclasses.replace(preset, dp_workers=None)
+    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision)
+    if args.workers:
+        preset = preset.with_workers(args.workers)
     t0 = time.perf_counter()
     res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods),
                     backend=args.backend, address=args.address, split=args.split)
