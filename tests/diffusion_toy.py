@@ -120,7 +120,8 @@ def distill(student: nn.Module, target: nn.Module, teacher: nn.Module, sample, s
         l_ctm = ctm.ctm_losses(jump_fn(student), jump_fn(target), lambda x, s: teacher_denoiser(teacher)(x, s, None),
                                x0, grid, 1, HEADS, 0.005, generator=g)["xy"].mean()
         l_dsm = edm.edm_training_loss(lambda x, s, c: ctm.ctm_g(student, x, s, s, c, SIGMA_DATA), x0, None, HEADS,
-                                      SIGMA_DATA, -1.2, 1.2, 0.005, dsm_weighting, generator=g)["xy"].mean()
+                                      SIGMA_DATA, -1.2, 1.2, 0.005, dsm_weighting, generator=g,
+                                      metric="l2")["xy"].mean()
         opt.zero_grad()
         (l_ctm + l_dsm).backward()
         opt.step()

@@ -405,6 +405,13 @@ def test_config_validation_names_the_field():
     cfg = AdmittanceConfig.from_dict({"mass": [6, 6, 3], "damping": 550, "stiffness": 3000, "force_limit_n": None})
     assert cfg.mass == (6.0, 6.0, 3.0) and cfg.force_limit_n is None
     assert AdmittanceConfig.from_dict(cfg.to_dict()) == cfg
+    # An evaluation's overrides replace the task's fields; the task's mapping itself is not changed.
+    task = {"mass": 6, "damping": 550, "stiffness": 3000}
+    soft = AdmittanceConfig.from_dict(task, {"stiffness": [3000, 300, 300], "force_limit_n": 40})
+    assert soft.stiffness == (3000.0, 300.0, 300.0) and soft.force_limit_n == 40.0 and soft.mass == (6.0, 6.0, 6.0)
+    assert task == {"mass": 6, "damping": 550, "stiffness": 3000}
+    with pytest.raises(ValueError, match=r"unknown keys \['stifness'\]"):
+        AdmittanceConfig.from_dict(task, {"stifness": 300})
 
 
 def test_interpolated_velocity_feedforward_removes_lag():

@@ -105,14 +105,14 @@ def test_edm_loss_is_lambda_weighted_l2_per_head():
     mask[:, 12:] = False
     heads = {"h": slice(0, 2), "k": slice(2, 3)}
     per = edm.edm_training_loss(lambda x, s, c: x0 + delta, x0, None, heads, SIGMA_DATA, -1.2, 1.2, 0.005, "edm",
-                                mask, generator=torch.Generator().manual_seed(7))
+                                mask, generator=torch.Generator().manual_seed(7), metric="l2")
     sigma = edm.sample_training_sigmas(256, -1.2, 1.2, torch.Generator().manual_seed(7))
     lam = edm.edm_loss_weight(sigma, SIGMA_DATA)
     sq = lambda sl: delta[:, :12, sl].pow(2).flatten(1).sum(1)     # noqa: E731  (valid steps only)
     torch.testing.assert_close(per["h"], lam * sq(slice(0, 2)), rtol=1e-4, atol=1e-9)
     torch.testing.assert_close(per["k"], lam * sq(slice(2, 3)), rtol=1e-4, atol=1e-9)
     plain = edm.edm_training_loss(lambda x, s, c: x0 + delta, x0, None, heads, SIGMA_DATA, -1.2, 1.2, 0.005, "none",
-                                  mask)
+                                  mask, metric="l2")
     torch.testing.assert_close(plain["h"], sq(slice(0, 2)))
     huber = edm.edm_training_loss(lambda x, s, c: x0 + delta, x0, None, heads, SIGMA_DATA, -1.2, 1.2, 0.005, "edm",
                                   mask, torch.Generator().manual_seed(7), metric="pseudo_huber")

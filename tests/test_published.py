@@ -162,3 +162,14 @@ def test_cells_block_names_a_ddpm_cells_sampler(tmp_path):
     assert "| ddim16 | Diffusion policy (DDIM, 16 steps), position |" in text
     assert "| export_default | Diffusion policy (DDPM, 100 steps), position |" in text
     assert "| student | AdmitDiff (ours), admittance |" in text
+
+
+def test_published_name_keeps_two_studies_of_one_preset_apart():
+    """A results file named results_<name>.md publishes under <name>; none (or another name) under the preset's
+    and split's, so the drawer's pseudo-Huber rerun could not overwrite the committed L2 test cells."""
+    assert published.published_name("docs/results_long_test_ph.md", "long", False, "test") == "long_test_ph"
+    assert published.published_name(None, "long", False, "test") == "long_test"
+    assert published.published_name(None, "study", True, "dev") == "study_vision"
+    assert published.published_name(None, "long", True, "test") == "long_vision_test"
+    assert published.published_name("out/summary.md", "smoke", False, "dev") == "smoke"
+    assert published.published_name("docs/results_.md", "smoke", False, "dev") == "smoke"

@@ -29,7 +29,7 @@ from pathlib import Path
 
 def main() -> None:
     from admitdiff import keys
-    from admitdiff.evaluation.published import block, publish, shift_headings
+    from admitdiff.evaluation.published import block, publish, published_name, shift_headings
     from admitdiff.fileio import atomic_write_bytes
     from admitdiff.evaluation.report import report_markdown
     from admitdiff.pipeline import EVALS, PRESETS, STAGES, run_study
@@ -68,7 +68,7 @@ def main() -> None:
     if args.check or args.regenerate:
         sys.exit(check_or_regenerate(args.regenerate))
     args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
-    named = args.results_md is not None   # its cells and media are published under its own name
+    name = published_name(args.results_md, args.preset, args.vision, args.split)
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
     preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision)
     if args.workers:
@@ -81,12 +81,6 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     # the plots and the first video of each cell, copied next to the results file, with links that work there
     results_md = Path(args.results_md)
-    # docs/results/<name>, docs/media/<name>: a results file named results_<name>.md gives its own name
-    # (results_long_test_ph.md -> long_test_ph), so two studies of one preset and split never overwrite each
-    # other's cells; any other file the preset's and split's (study, study_test, long_vision, ...)
-    stem = results_md.stem
-    name = stem[len("results_"):] if named and stem.startswith("results_") and len(stem) > len("results_") else \
-        f"{preset.name}{'_vision' if args.vision else ''}{'_test' if args.split == 'test' else ''}"
     media = results_md.parent / "media" / name   # plots and videos; the split's own (a test run keeps the dev media)
     report = report_markdown([res["results"]], media, videos_per_cell=1, copy_videos=True, tables=False,
                              link_prefix=Path(os.path.relpath(media, results_md.parent)).as_posix() + "/")
@@ -100,7 +94,9 @@ def main() -> None:
         f"--split {args.split} "
         f"--tasks {' '.join(args.tasks)} --methods {' '.join(args.methods)}` at commit `{commit}`; the stages took {total / 60:.1f} min in all "
         f"(summed over every run of this study folder, `timings.json`; this invocation: {wall / 60:.1f} min).", "",
-        "Preset:", "", "```json", json.dumps(dataclasses.asdict(preset), indent=2), "```", "",
+        "Each cell ran at the commit and on the workers its `meta.json` records (a cell finished by an earlier "
+        "run of this folder, or linked in from another study, is not rerun):", "", *_cell_provenance(published),
+        "", "Preset:", "", "```json", json.dumps(dataclasses.asdict(preset), indent=2), "```", "",
         "Stage timings (s):", "", "```json", json.dumps(res["all_timings"], indent=2), "```", "",
         f"Report folder (plots, videos): `{Path(res['report']).parent}`", "",
         f"## Tables (generated from the committed per-episode files in `{src}/`; "
@@ -120,6 +116,16 @@ def main() -> None:
             md += [f"![Success against teacher steps]({Path(os.path.relpath(plot, results_md.parent)).as_posix()})", ""]
     atomic_write_bytes(results_md, "\n".join(md).encode())
     print(f"wrote {args.results_md}; report at {res['report']}")
+
+
+def _cell_provenance(published: Path) -> list[str]:
+    """One markdown line per published cell: its commit and evaluation workers, read from its meta.json."""
+    lines = []
+    for meta_path in sorted(Path(published).glob("*/meta.json")):
+        meta = json.loads(meta_path.read_text())
+        lines.append(f"- `{meta_path.parent.name}`: commit `{str(meta.get('commit', '?'))[:7]}`, "
+                     f"{meta.get('workers', '?')} workers, {meta.get('split', '?')} split")
+    return lines
 
 
 def check_or_regenerate(regenerate: bool) -> int:

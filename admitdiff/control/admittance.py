@@ -123,10 +123,12 @@ class AdmittanceConfig:
                 setattr(self, name, float(v))
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, object]) -> "AdmittanceConfig":
-        """Build from a plain mapping (YAML); unknown keys are an error (typos must not pass silently)."""
+    def from_dict(cls, d: Mapping[str, object], overrides: Mapping[str, object] | None = None) -> "AdmittanceConfig":
+        """Build from a plain mapping (YAML); unknown keys are an error (typos must not pass silently).
+        ``overrides``: fields that replace ``d``'s (see :meth:`merged`)."""
         if not isinstance(d, Mapping):
             raise ValueError(f"AdmittanceConfig.from_dict expects a mapping, got {type(d).__name__}")
+        d = cls.merged(d, overrides)
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
@@ -135,6 +137,12 @@ class AdmittanceConfig:
         if missing:
             raise ValueError(f"AdmittanceConfig: missing required keys {missing}")
         return cls(**dict(d))  # type: ignore[arg-type]
+
+    @staticmethod
+    def merged(d: Mapping[str, object], overrides: Mapping[str, object] | None) -> dict[str, object]:
+        """``d`` (a task's YAML block) with ``overrides`` (an evaluation's ``--admittance`` fields) replacing its
+        fields, as the plain mapping meta.json records; the one place the two are merged."""
+        return {**d, **(overrides or {})}
 
     def to_dict(self) -> dict[str, object]:
         """Plain, YAML-serialisable mapping (tuples -> lists)."""

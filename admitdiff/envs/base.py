@@ -256,8 +256,7 @@ class AdmitDiffEnv(ExecutionEnv):
             sim = TaskSim(task, cfg, render=bool(cams), image_size=image_size, cameras=cams)
         self._owns_sim = owns_sim
         self.task_name, self.low_dim, self.cameras, self.sim = task, not cams, cams, sim
-        adm = dict(cfg.admittance, **(admittance_overrides or {}))
-        self.executor = Executor(self.sim, AdmittanceConfig.from_dict(adm))
+        self.executor = Executor(self.sim, AdmittanceConfig.from_dict(cfg.admittance, admittance_overrides))
         seconds = cfg.episode_seconds if max_seconds is None else float(max_seconds)
         self.max_steps = max(1, int(round(seconds / keys.POLICY_DT)))
         self.params: dict[str, float] = {}

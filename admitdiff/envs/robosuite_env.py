@@ -512,7 +512,7 @@ class RobosuiteEnv(ExecutionEnv):
         self.cfg, self._owns_sim = cfg, sim is None
         self.sim = sim if sim is not None else RobosuiteSim(cfg, seed=seed)
         self.task_name = self.sim.task_name
-        adm = AdmittanceConfig.from_dict(dict(cfg.admittance, **(admittance_overrides or {})))
+        adm = AdmittanceConfig.from_dict(cfg.admittance, admittance_overrides)
         self.executor = Executor(self.sim, adm)  # the mode is ChunkExecution's
         seconds = cfg.episode_seconds if max_seconds is None else float(max_seconds)
         self.max_steps = int(round(seconds / keys.POLICY_DT))

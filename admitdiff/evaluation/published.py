@@ -34,6 +34,19 @@ _BLOCK = re.compile(r"<!-- admitdiff:(?P<kind>tables|cells|curve) (?P<src>\S+) l
                     r"<!-- admitdiff:end -->", re.S)
 
 
+def published_name(results_md: str | Path | None, preset: str, vision: bool, split: str) -> str:
+    """The folder name a study's cells and media are published under (docs/results/<name>, docs/media/<name>).
+
+    A results file named ``results_<name>.md`` given by the user gives its own name (``results_long_test_ph.md``
+    -> ``long_test_ph``), so two studies of one preset and split never overwrite each other's cells; with no
+    file given (``None``), or a file not named that way, the preset's and split's (``study``, ``study_test``,
+    ``long_vision``, ...)."""
+    stem = Path(results_md).stem if results_md is not None else ""
+    if stem.startswith("results_") and len(stem) > len("results_"):
+        return stem[len("results_"):]
+    return f"{preset}{'_vision' if vision else ''}{'_test' if split == 'test' else ''}"
+
+
 def publish(results_root: str | Path, dest: str | Path) -> list[Path]:
     """Copy every cell of ``results_root`` (a folder of ``admitdiff eval`` results folders) to ``dest/<cell>/``:
     its ``episodes.csv`` and ``meta.json`` only (the traces and videos stay in the run). Each file is written

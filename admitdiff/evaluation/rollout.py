@@ -437,12 +437,12 @@ def effective_admittance(task: str, overrides: Mapping[str, Any] | None) -> dict
     from admitdiff.control.admittance import AdmittanceConfig
     from admitdiff.envs import task_config
 
-    merged = dict(task_config(task).admittance, **(overrides or {}))
+    base = task_config(task).admittance
     try:
-        AdmittanceConfig.from_dict(merged)
+        AdmittanceConfig.from_dict(base, overrides)
     except ValueError as e:
         raise UserError(f"eval: {e}") from None
-    return merged
+    return AdmittanceConfig.merged(base, overrides)
 
 
 def _policy_device(device: str, backend: str) -> torch.device:

@@ -140,14 +140,14 @@ def weighted_l2(pred: Tensor, target: Tensor, mask: Tensor | None = None, scale:
 def edm_training_loss(denoiser: DenoiserFn, x0: Tensor, cond: object, head_slices: Mapping[str, slice],
                       sigma_data: float, p_mean: float, p_std: float, huber_c: float, weighting: str = "edm",
                       mask: Tensor | None = None, generator: rng.Generator = None, *,
-                      metric: str = "l2") -> dict[str, Tensor]:
+                      metric: str) -> dict[str, Tensor]:
     """Score-matching loss E[lambda(sigma) ||D(A_0 + sigma n; sigma) - A_0||^2], sigma log-normal (EDM Eq. 2).
     Returns per-head (B,) losses (normalized action units squared).
 
     ``denoiser(x, sigma, cond)`` is any D(x; sigma) (the teacher, or the CTM student's g at s = t).
-    ``metric``: "l2" (this function's default; unbiased for the posterior mean) or "pseudo_huber" (the paper's
-    rho with c = huber_c sqrt(D_head), weight inside the metric; a median estimator; the policies' default is
-    ``EDMConfig.score_metric``'s). ``huber_c`` is used by "pseudo_huber" only."""
+    ``metric`` (no default here: the one default is ``EDMConfig.score_metric``'s): "l2" (unbiased for the
+    posterior mean) or "pseudo_huber" (the paper's rho with c = huber_c sqrt(D_head), weight inside the metric; a
+    median estimator). ``huber_c`` is used by "pseudo_huber" only."""
     if weighting not in ("edm", "none"):
         raise ValueError(f"weighting must be 'edm' or 'none', got {weighting!r}")
     if metric not in ("l2", "pseudo_huber"):
