@@ -132,6 +132,25 @@ def test_steady_rmse_counts_the_moving_samples_after_the_transient():
                          moving=moving)
     assert em.steady_rmse_n == pytest.approx(1.0) and em.steady_fraction == pytest.approx(650 / n)
     assert em.tracking_rmse_n > 2.0                              # the all-contact RMSE includes the transient
+    # per axis over the steady pull: F = F_d + (0.6, 0, 0.8) N throughout, so F_d - F has mean (-0.6, 0, -0.8)
+    # and no spread: each axis's RMSE is the size of its offset
+    assert (em.steady_rmse_x_n, em.steady_rmse_y_n, em.steady_rmse_z_n) == pytest.approx((0.6, 0.0, 0.8))
+    assert (em.steady_bias_x_n, em.steady_bias_y_n, em.steady_bias_z_n) == pytest.approx((-0.6, 0.0, -0.8))
+    pos_mode = episode_metrics(success=True, duration_s=3.0, force=f, force_desired=fd, pos=np.zeros((n, 3)),
+                               dt=DT, moving=moving, mode="position")
+    assert math.isnan(pos_mode.steady_rmse_n) and math.isnan(pos_mode.steady_bias_z_n)
+
+
+def test_tracking_bias_separates_an_offset_from_a_fluctuation():
+    """z: a +-1 N square wave about F_d (bias 0, RMSE 1); y: a constant 0.5 N under F_d (bias +0.5, RMSE 0.5);
+    rmse^2 = bias^2 + variance on every axis (here x: 0.3 + a +-0.4 wave -> bias -0.3, RMSE 0.5)."""
+    n = 400
+    fd = np.zeros((n, 3))
+    wave = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    f = np.stack([0.3 + 0.4 * wave, np.full(n, -0.5), wave], axis=1)
+    r = tracking_rmse(f, fd)
+    assert (r["bias_x_n"], r["bias_y_n"], r["bias_z_n"]) == pytest.approx((-0.3, 0.5, 0.0))
+    assert (r["rmse_x_n"], r["rmse_y_n"], r["rmse_z_n"]) == pytest.approx((0.5, 0.5, 1.0))
 
 
 def test_handover_steps_and_limit_hits():

@@ -51,6 +51,25 @@ def test_report_builds_every_plot_and_flags_partial_results(tmp_path):
     # the tracking table: steady RMSE the mean of 0.5 and 0.6 N, chatter force_level / 2, the force limit acting
     # in every 4th episode (5 of 20) for 8 substeps (mean 2 per episode), steps in mm and N
     assert "| Dragging | AdmitDiff (ours) | 0.80 | 0.55 | 2.00 | 5/20, 2 | 4.00 / 1.00 | 2.00 / 0.25 |" in text
+    assert "Steady pull per world axis" not in text     # no cell records the per-axis columns
+
+
+def test_steady_axes_table_from_hand_numbers(tmp_path):
+    """Per-axis steady-pull RMSE and bias: means over episodes (x: 0.4 and 0.6 -> 0.50; bias z -1.0 and -2.0 ->
+    -1.50); a cell without the columns (DP, position mode: NaN) is left out."""
+    res = tmp_path / "results"
+    _run(res / "drawer_dp", "drawer", "dp", 5, 10, 9.0)
+    _run(res / "drawer_admitdiff", "drawer", "admitdiff", 2, 2, 4.0)
+    import csv
+
+    rows = list(csv.DictReader(open(res / "drawer_admitdiff" / "episodes.csv")))
+    for r, (rx, bz) in zip(rows, ((0.4, -1.0), (0.6, -2.0))):
+        r.update(steady_rmse_x_n=rx, steady_rmse_y_n=0.25, steady_rmse_z_n=abs(bz), steady_bias_x_n=0.1,
+                 steady_bias_y_n=0.0, steady_bias_z_n=bz)
+    write_episodes_csv(res / "drawer_admitdiff" / "episodes.csv", rows)
+    text = build_report([res], tmp_path / "rep").read_text()
+    assert "| Dragging | AdmitDiff (ours) | 0.50 / 0.25 / 1.50 | +0.10 / +0.00 / -1.50 |" in text
+    assert "| Dragging | Diffusion policy | " not in text.split("Steady pull per world axis")[1].split("##")[0]
 
 
 def test_report_reads_results_written_before_the_tracking_columns(tmp_path):

@@ -66,7 +66,9 @@ def contact_force_stats(force, threshold_n: float = CONTACT_THRESHOLD_N) -> dict
 
 
 def tracking_rmse(force, force_desired, mask=None) -> dict[str, float]:
-    """RMSE of F_d − F (N): per axis (x, y, z) and of the vector error norm, over ``mask`` (default all)."""
+    """RMSE of F_d − F (N): per axis (x, y, z) and of the vector error norm, over ``mask`` (default all); and the
+    per-axis mean of F_d − F (``bias_*_n``, N: a standing offset, e.g. the hand held a millimetre off p_d against
+    a stiff axis, rather than a fluctuation; rmse^2 = bias^2 + variance per axis)."""
     f, fd = _as_traj(force, "force"), _as_traj(force_desired, "force_desired")
     if f.shape != fd.shape:
         raise ValueError(f"force {f.shape} and force_desired {fd.shape} differ in shape")
@@ -74,10 +76,11 @@ def tracking_rmse(force, force_desired, mask=None) -> dict[str, float]:
     if m.shape != (len(f),):
         raise ValueError(f"mask must have shape ({len(f)},), got {m.shape}")
     if not m.any():
-        return {"rmse_x_n": math.nan, "rmse_y_n": math.nan, "rmse_z_n": math.nan, "rmse_n": math.nan}
-    e = (fd - f)[m]
-    per = np.sqrt((e ** 2).mean(axis=0))
-    return {"rmse_x_n": float(per[0]), "rmse_y_n": float(per[1]), "rmse_z_n": float(per[2]),
+        return {f"{k}_{a}_n": math.nan for k in ("rmse", "bias") for a in "xyz"} | {"rmse_n": math.nan}
+    e = (fd - f)[m]                                   # (N, 3)
+    per, bias = np.sqrt((e ** 2).mean(axis=0)), e.mean(axis=0)
+    return {**{f"rmse_{a}_n": float(per[i]) for i, a in enumerate("xyz")},
+            **{f"bias_{a}_n": float(bias[i]) for i, a in enumerate("xyz")},
             "rmse_n": float(np.sqrt((e ** 2).sum(axis=1).mean()))}
 
 
@@ -225,6 +228,12 @@ class EpisodeMetrics:
     inside_pd_m: float = math.nan         # mean |p_d step| between points inside a chunk in contact, m
     handover_fd_n: float = math.nan       # mean |F_d step| at chunk hand-overs in contact, N
     inside_fd_n: float = math.nan         # mean |F_d step| inside a chunk in contact, N
+    steady_rmse_x_n: float = math.nan     # steady-pull RMSE of F_d − F per world axis, N (admittance mode)
+    steady_rmse_y_n: float = math.nan
+    steady_rmse_z_n: float = math.nan
+    steady_bias_x_n: float = math.nan     # steady-pull mean of F_d − F per world axis, N (a standing offset)
+    steady_bias_y_n: float = math.nan
+    steady_bias_z_n: float = math.nan
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -238,16 +247,17 @@ def episode_metrics(*, success: bool, duration_s: float, force, force_desired, p
     force limit, and the executed 10 Hz ``points`` (steps, 28) with ``chunk_len`` for the hand-over steps
     (a step counts as in contact when any of its substeps is)."""
     stats = contact_force_stats(force, threshold_n)
-    rmse = steady = math.nan
+    rmse, steady = math.nan, {}
     contact = contact_mask(force, threshold_n)
     smask = steady_mask(force, dt, moving, threshold_n=threshold_n)
     if mode == "admittance":
         rmse = tracking_rmse(force, force_desired, contact)["rmse_n"]
-        steady = tracking_rmse(force, force_desired, smask)["rmse_n"]
+        steady = tracking_rmse(force, force_desired, smask)
     lat = np.asarray(latencies_s, dtype=np.float64)
-    extra = {"steady_rmse_n": steady, "steady_fraction": float(smask.mean()) if len(smask) else math.nan,
+    extra = {f"steady_{k}": v for k, v in steady.items()}
+    extra.update({"steady_fraction": float(smask.mean()) if len(smask) else math.nan,
              "chatter_n2": chatter_power(force, dt, contact),
-             "force_limit_hits": float(np.sum(force_limited)) if force_limited is not None else math.nan}
+             "force_limit_hits": float(np.sum(force_limited)) if force_limited is not None else math.nan})
     if points is not None and chunk_len:
         pts = np.asarray(points, dtype=np.float64)
         step_contact = contact[: len(pts) * (len(contact) // max(len(pts), 1))].reshape(len(pts), -1).any(axis=1)

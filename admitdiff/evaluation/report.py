@@ -175,6 +175,22 @@ def tracking_table(cells) -> str:
     return "\n".join(lines)
 
 
+def steady_axes_table(cells) -> str:
+    """Per (task, method) with per-axis figures: the steady pull's RMSE and mean of F_d − F on each world axis (N;
+    means over episodes). A bias near the RMSE is a standing offset (a pose error against a stiff axis), a small
+    one a fluctuation. Empty when no cell records them (results written before the columns)."""
+    rows = [(t, m, s) for t, m, s in _summaries(cells, keys.TASKS)
+            if math.isfinite(s.get("steady_rmse_x_n", math.nan))]
+    if not rows:
+        return ""
+    lines = ["| Task | Method | RMSE x / y / z (N) | mean F_d − F x / y / z (N) |", "|---|---|---|---|"]
+    for t, m, s in rows:
+        rm = " / ".join(_num(s[f"steady_rmse_{a}_n"], ".2f") for a in "xyz")
+        bi = " / ".join(_num(s[f"steady_bias_{a}_n"], "+.2f") for a in "xyz")
+        lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {rm} | {bi} |")
+    return "\n".join(lines)
+
+
 def _contact_samples(run: RunResults) -> np.ndarray:
     """|F| of every contact sample in the run's traces, else the per-episode mean contact force."""
     vals = []
@@ -448,6 +464,9 @@ def tables_markdown(runs: list[RunResults], problems: list[str]) -> str:
                force_table(cells), ""]
         md += ["## Force tracking, chatter and chunk hand-overs (means over episodes; – where not measured)", "",
                tracking_table(cells), ""]
+        axes = steady_axes_table(cells)
+        if axes:
+            md += ["## Steady pull per world axis (means over episodes)", "", axes, ""]
     md += ["## How the episodes ended (episodes per outcome)", "", outcome_table(cells), ""]
     if any(t in keys.ROBOSUITE_TASKS for t, _ in cells):
         md += ["## Outside benchmarks: robosuite's own tasks (not in the averages above)", "", outside_table(cells), ""]

@@ -32,6 +32,9 @@ EPISODE_FIELDS = ("seed", "success", "duration_s", "contact_fraction", "force_me
 # absent from results written before them, so they are read and summarized as NaN there
 TRACKING_FIELDS = ("steady_rmse_n", "steady_fraction", "chatter_n2", "force_limit_hits", "handover_pd_m",
                    "inside_pd_m", "handover_fd_n", "inside_fd_n")
+# the steady pull per world axis: RMSE and mean of F_d - F (N); absent (NaN) from results written before them
+AXIS_FIELDS = tuple(f"steady_{k}_{a}_n" for k in ("rmse", "bias") for a in "xyz")
+TRACKING_FIELDS = TRACKING_FIELDS + AXIS_FIELDS
 # the task's progress coordinate at the episode's end (rollout.task_progress: drawer opening m, door hinge rad,
 # insertion depth m, robosuite:door hinge rad, robosuite:wipe fraction of the markers wiped); NaN where none
 PROGRESS_FIELDS = ("task_progress",)
