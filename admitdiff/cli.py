@@ -212,7 +212,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                address=args.address, split=args.split, num_steps=args.num_steps,
                                dp_inference=args.dp_inference, execute_points=args.execute_points,
                                blend_points=args.blend, ensemble=args.ensemble, device=args.device,
-                               admittance_overrides=overrides)
+                               admittance_overrides=overrides, warm_start=args.warm_start)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -368,6 +368,10 @@ def _add_eval_commands(sub) -> None:
     ev.add_argument("--ensemble", type=float, default=None, metavar="M",
                     help="ACT's temporal ensembling: every executed point the mean of every kept chunk's prediction "
                          "for its step, the k-th oldest weighted exp(-M k) (ACT: 0.01); default off")
+    ev.add_argument("--warm-start", type=float, default=None, metavar="SIGMA",
+                    help="start each chunk's sampler from the previous chunk (shifted by the executed points) "
+                         "noised to SIGMA (normalized action units; SDEdit) instead of pure noise (issue 23; "
+                         "teacher and student exports; default off, the paper's sampling)")
     ev.add_argument("--force-limit", type=_force_limit, default=None, metavar="N|off",
                     help="the protective force limit (N) every controller backs off at, or 'off' (default: the "
                          "task's admittance.force_limit_n); meta.json records the admittance config that ran")

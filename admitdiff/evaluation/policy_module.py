@@ -11,7 +11,9 @@ instead of one step of d. ``ensemble = m`` is ACT's temporal ensembling (Zhao et
 executed point is the weighted mean of the predictions of every kept chunk that covers its time, the k-th
 oldest weighted exp(-m k); with a short execution horizon (``admitdiff eval --execute-points``) each point
 averages many independent samples, so the spread of the sampler shrinks by up to the square root of their
-number.
+number. ``warm_start = sigma`` starts each chunk's sampler from the previous chunk's prediction for the same
+times (shifted by the Ta executed points, its last point held), noised to ``sigma`` (SDEdit): consecutive
+chunks then agree in what that noise level does not reach, instead of being independent draws.
 """
 
 from __future__ import annotations
@@ -49,6 +51,10 @@ class ChunkPolicy(TensorDictModuleBase):
             the kept predictions of its step, oldest first, w_k = exp(-m k) (ACT's m = 0.01: nearly the plain
             mean). A fresh episode starts from its own first chunk. None (default): off. Not with
             ``blend_points``.
+        warm_start (float, optional): sigma (normalized action units, sigma_min < sigma <= sigma_max) at which
+            each chunk's sampler starts from the row's previous chunk, shifted by Ta (``AdmitDiffPolicy.sample``'s
+            ``init``); a fresh episode's first chunk is a full sample. None (default): every chunk from pure
+            noise (the paper). Teacher and student samplers; with either of the options above or alone.
 
     Writes ``action`` (..., Ta, 28) float64, the executed points of the predicted chunk
     (``AdmitDiffPolicy.executed_points``: indices To - 1 .. To - 2 + Ta), and ``policy_latency_s`` (..., 1).
@@ -65,9 +71,14 @@ class ChunkPolicy(TensorDictModuleBase):
     """
 
     def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None, blend_points: int = 0,
-                 ensemble: float | None = None):
+                 ensemble: float | None = None, warm_start: float | None = None):
         super().__init__()
         c = policy.config
+        if warm_start is not None and (c.sampler == "ddpm" or not c.edm.sigma_min < warm_start <= c.edm.sigma_max):
+            raise ValueError(f"warm_start must be in ({c.edm.sigma_min}, {c.edm.sigma_max}] with the teacher or "
+                             f"student sampler, got {warm_start!r} ({c.sampler})")
+        self.warm_start = None if warm_start is None else float(warm_start)
+        self._prev: torch.Tensor | None = None    # (B, Tp, 28) each row's last predicted chunk (warm start)
         if ensemble is not None and (not float(ensemble) >= 0 or blend_points):
             raise ValueError(f"ensemble must be a number >= 0 (or None) and not combined with blend_points, got "
                              f"ensemble={ensemble!r}, blend_points={blend_points!r}")
@@ -104,7 +115,10 @@ class ChunkPolicy(TensorDictModuleBase):
             window[key] = x[:, -self.obs_horizon:].to(self.policy.device)   # (B, To, ...)
         t0 = time.perf_counter()
         gen = self._episode_generators(td, batched) if EPISODE_SEED in td.keys() else self.generator
-        chunk = self.policy.predict_chunk(window, gen, self.num_steps)             # (B, Tp, 28)
+        if self.warm_start is None:
+            chunk = self.policy.predict_chunk(window, gen, self.num_steps)             # (B, Tp, 28)
+        else:
+            chunk = self._warm_chunk(window, gen, self._fresh(td, batched))
         latency = time.perf_counter() - t0
         action = self.policy.executed_points(chunk).to(torch.float64).cpu()          # (B, Ta, 28)
         if self.blend_points:
@@ -115,6 +129,32 @@ class ChunkPolicy(TensorDictModuleBase):
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])
         return td
+
+    def _warm_chunk(self, window: dict, gen, fresh: torch.Tensor) -> torch.Tensor:
+        """Predict (B, Tp, 28): rows with a previous chunk warm-started from it shifted by Ta (the last point
+        held), fresh rows from pure noise; one forward pass when all rows are alike, two otherwise."""
+        n_rows = next(iter(window.values())).shape[0]
+        prev = self._prev if self._prev is not None and self._prev.shape[0] == n_rows else None
+        warm = torch.zeros(n_rows, dtype=torch.bool) if prev is None else ~fresh
+        chunk = None
+        for rows, is_warm in ((torch.nonzero(~warm).flatten(), False), (torch.nonzero(warm).flatten(), True)):
+            if not len(rows):
+                continue
+            sub_gen = [gen[i] for i in rows.tolist()] if isinstance(gen, list) else gen
+            sub_win = {k: v[rows.to(v.device)] for k, v in window.items()}
+            init = None
+            if is_warm:
+                ta, p = self.action_horizon, prev[rows.to(prev.device)]                                 # (b, Tp, 28)
+                init = torch.cat([p[:, ta:], p[:, -1:].expand(-1, ta, -1)], dim=1)       # Ta steps later
+            out = self.policy.predict_chunk(sub_win, sub_gen, self.num_steps, init_chunk=init,
+                                            init_sigma=self.warm_start if is_warm else None)
+            if len(rows) == n_rows:
+                chunk = out
+                break
+            chunk = out.new_zeros(n_rows, *out.shape[1:]) if chunk is None else chunk
+            chunk[rows.to(out.device)] = out
+        self._prev = chunk.detach().clone()
+        return chunk
 
     def _episode_generators(self, td: TensorDictBase, batched: bool) -> list[torch.Generator]:
         """One generator per batch row, (re)seeded from the row's world seed when its episode starts."""

@@ -430,7 +430,7 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
     for r in sorted(runs, key=lambda r: r.root.name):
         s, ex = r.summary(), r.meta.get("execution") or {}
         run = (f"{ex.get('execute_points', r.meta.get('action_horizon', '?'))} / {ex.get('ensemble') or 'off'} / "
-               f"{ex.get('blend_points') or 'off'}")
+               f"{ex.get('blend_points') or 'off'}{_warm_note(ex)}")
         outcomes = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items())
         lines.append(f"| {r.root.name} | {METHOD_LABELS.get(r.method, r.method)}{_sampler_note(r.meta)}, "
                      f"{r.meta.get('mode', '?')} | {run} | "
@@ -444,6 +444,11 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
     if probs:
         md += ["Missing or partial results:", ""] + [f"- {p}" for p in probs] + [""]
     return "\n".join(md)
+
+
+def _warm_note(execution: dict) -> str:
+    """', warm start sigma' for a cell whose chunks were warm-started (``eval --warm-start``), else ''."""
+    return f", warm start {execution['warm_start']:g}" if execution.get("warm_start") is not None else ""
 
 
 def tables_markdown(runs: list[RunResults], problems: list[str]) -> str:

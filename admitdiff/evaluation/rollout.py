@@ -349,7 +349,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
              num_steps: int | None = None, max_seconds: float | None = None, backend: str = "local",
              address: str | None = None, split: str = "dev", dp_inference: str | None = None,
              execute_points: int | None = None, blend_points: int = 0, ensemble: float | None = None,
-             device: str = "cpu", admittance_overrides: dict | None = None) -> dict:
+             device: str = "cpu", admittance_overrides: dict | None = None,
+             warm_start: float | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
     ``device``: where the policy runs (``"cuda"``: its batched forward passes on the GPU; the physics stays on
     the CPU workers; the sampler noise is drawn on the CPU either way, so both give the same episodes up to
@@ -360,7 +361,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     ``"ddim"`` instead of its export's setting (the same network, another sampler). Execution options of issue
     23 (off by default, the paper's execution): ``execute_points`` executes only the first n points of every
     chunk (To <= n <= the export's Ta) before predicting the next; ``blend_points`` / ``ensemble``: ``ChunkPolicy``'s
-    cross-fade of the overlap / ACT's temporal ensembling. ``admittance_overrides``: fields of the task's
+    cross-fade of the overlap / ACT's temporal ensembling; ``warm_start``: its sampler started from the previous
+    chunk noised to that sigma. ``admittance_overrides``: fields of the task's
     admittance config to replace in every env (``{"force_limit_n": None}``: no protective limit); meta.json
     records the config that ran (``admittance``)."""
     if task not in keys.ALL_TASKS:
@@ -383,6 +385,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     if execute_points is not None:
         set_execute_points(policy, execute_points, str(policy_dir))
     chunk_options = {"blend_points": int(blend_points), "ensemble": ensemble}
+    if warm_start is not None:   # recorded only where used: earlier cells' meta.json stay what they were
+        chunk_options["warm_start"] = float(warm_start)
     try:
         ChunkPolicy(policy=policy, **chunk_options)
     except ValueError as e:

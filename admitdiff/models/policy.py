@@ -235,24 +235,39 @@ class AdmitDiffPolicy(nn.Module):
 
     # ---- inference -----------------------------------------------------------------------------------
     @torch.no_grad()
-    def sample(self, cond: Tensor, generator: rng.Generator = None, num_steps: int | None = None) -> Tensor:
+    def sample(self, cond: Tensor, generator: rng.Generator = None, num_steps: int | None = None,
+               init: Tensor | None = None, init_sigma: float | None = None) -> Tensor:
         """Draw normalized chunks (B, Tp, D) given the global conditioning (B, G). ``generator``: one for the
-        batch, or one per row (``models.rng``: each row's chunk then independent of the batch it is in)."""
+        batch, or one per row (``models.rng``: each row's chunk then independent of the batch it is in).
+
+        ``init`` (B, Tp, D) normalized, with ``init_sigma``: a warm start (issue 23; SDEdit, Meng et al. 2022):
+        the sampler starts from ``init + init_sigma * n`` at noise level ``init_sigma`` instead of pure noise
+        at sigma_max, so its sample stays near ``init`` in what the noise at that level does not reach. The
+        teacher runs its Karras schedule from ``init_sigma`` down (the same number of steps), the CTM student
+        jumps from it (and through the chained ``ctm.sample_sigmas`` below it). Not for the DDPM sampler."""
         c = self.config
         b = cond.shape[0]
         shape = (b, c.pred_horizon, c.action_dim)
         noise = rng.randn(shape, generator, device=cond.device, dtype=cond.dtype)
         e = c.edm
+        start = e.sigma_max
+        if init is not None:
+            if c.sampler == "ddpm" or init_sigma is None or not e.sigma_min < init_sigma <= e.sigma_max:
+                raise ValueError(f"a warm start needs the teacher or student sampler and sigma_min < init_sigma <= "
+                                 f"sigma_max ({e.sigma_min}, {e.sigma_max}); got {c.sampler}, {init_sigma!r}")
+            if tuple(init.shape) != shape:
+                raise ValueError(f"warm-start init must have shape {shape}, got {tuple(init.shape)}")
+            start = float(init_sigma)
+        x_T = noise * start + (init.to(noise) if init is not None else 0.0)
         if c.sampler == "teacher":
-            sigmas = edm_lib.karras_sigmas(num_steps or e.num_steps, e.sigma_min, e.sigma_max, e.rho,
-                                           device=cond.device)
-            x = edm_lib.sample_heun(self.denoise, noise * e.sigma_max, sigmas, cond)
+            sigmas = edm_lib.karras_sigmas(num_steps or e.num_steps, e.sigma_min, start, e.rho, device=cond.device)
+            x = edm_lib.sample_heun(self.denoise, x_T, sigmas, cond)
         elif c.sampler == "student":
             if num_steps is not None:
                 raise ValueError("the student's steps are set by ctm.sample_sigmas, not num_steps")
-            sigmas = torch.tensor([e.sigma_max, *c.ctm.sample_sigmas, e.sigma_min], device=cond.device)
-            x = ctm_lib.sample_ctm(lambda y, t, s: self.jump(y, t, s, cond), noise * e.sigma_max, sigmas,
-                                   c.ctm.gamma, generator)
+            chain = [sg for sg in c.ctm.sample_sigmas if sg < start]
+            sigmas = torch.tensor([start, *chain, e.sigma_min], device=cond.device)
+            x = ctm_lib.sample_ctm(lambda y, t, s: self.jump(y, t, s, cond), x_T, sigmas, c.ctm.gamma, generator)
         else:
             x = ddpm_lib.sample_ddpm(self.eps, noise, cond, self.ddpm_schedule,
                                      num_steps or c.ddpm.num_inference_steps, c.clip_sample, generator,
@@ -261,12 +276,17 @@ class AdmitDiffPolicy(nn.Module):
 
     @torch.no_grad()
     def predict_chunk(self, obs_window: Mapping[str, Tensor], generator: rng.Generator = None,
-                      num_steps: int | None = None) -> Tensor:
-        """Observation window (keys (B, To, ...)) -> action chunk (B, Tp, 28), SI units, keys.py layout."""
+                      num_steps: int | None = None, init_chunk: Tensor | None = None,
+                      init_sigma: float | None = None) -> Tensor:
+        """Observation window (keys (B, To, ...)) -> action chunk (B, Tp, 28), SI units, keys.py layout.
+        ``init_chunk`` (B, Tp, 28) SI, with ``init_sigma``: :meth:`sample`'s warm start."""
         nobs = self.prepare_obs(obs_window, generator)
         cond = self.net.encoder(nobs)
-        x = self.normalizer.unnormalize(keys.ACTION, self.sample(cond, generator, num_steps))  # (B, Tp, D)
-        if x.shape[-1] < keys.ACTION_DIM:
+        init = None
+        if init_chunk is not None:
+            init = self.normalizer.normalize(keys.ACTION, init_chunk[..., :self.config.action_dim].to(cond))
+        x = self.normalizer.unnormalize(keys.ACTION, self.sample(cond, generator, num_steps, init, init_sigma))
+        if x.shape[-1] < keys.ACTION_DIM:                                              # (B, Tp, D) -> 28
             x = torch.cat([x, x.new_zeros(*x.shape[:-1], keys.ACTION_DIM - x.shape[-1])], dim=-1)
         return x
 
