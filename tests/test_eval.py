@@ -113,19 +113,22 @@ def test_execution_options_from_the_command_line(exported):
 
     root, pol = exported
     res = _eval(pol["admitdiff"], root / "res_ens", "--trials", "1", "--seconds", "1", "--execute-points", "2",
-                "--ensemble", "0.01")
+                "--ensemble", "0.01", "--warm-start", "0.5")
     assert res.returncode == 0, res.stderr[-3000:]
     meta = json.loads((root / "res_ens" / "meta.json").read_text())
     assert meta["action_horizon"] == 2 and meta["execution"] == {
-        "execute_points": 2, "export_action_horizon": 8, "blend_points": 0, "ensemble": 0.01}
+        "execute_points": 2, "export_action_horizon": 8, "blend_points": 0, "ensemble": 0.01, "warm_start": 0.5}
     (trace,) = (root / "res_ens" / "traces").glob("ep_*.npz")
     assert np.load(trace)["force"].shape == (10 * 50, 3)    # 1 s = 10 policy steps = 5 chunks of 2
     for extra, words in ((("--execute-points", "1"), "[To, Ta] = [2, 8]"), (("--execute-points", "9"), "[2, 8]"),
                          (("--ensemble", "0.01", "--blend", "1"), "not combined with blend_points"),
-                         (("--blend", "8"), "blend_points must be an int in [0, 7]")):
+                         (("--blend", "8"), "blend_points must be an int in [0, 7]"),
+                         (("--warm-start", "0"), "warm_start must be in (0.002, 80.0]")):
         bad = _eval(pol["admitdiff"], root / "res_bad_opts", "--trials", "1", *extra)
         assert bad.returncode == 2 and words in bad.stderr, (extra, bad.stderr[-2000:])
         assert "Traceback" not in bad.stderr
+    bad = _eval(pol["dp"], root / "res_bad_opts", "--trials", "1", "--mode", "position", "--warm-start", "0.5")
+    assert bad.returncode == 2 and "with the teacher or student sampler" in bad.stderr, bad.stderr[-2000:]
 
 
 def test_force_limit_override_reaches_every_worker(exported):
