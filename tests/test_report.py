@@ -70,6 +70,11 @@ def test_steady_axes_table_from_hand_numbers(tmp_path):
     text = build_report([res], tmp_path / "rep").read_text()
     assert "| Dragging | AdmitDiff (ours) | 0.50 / 0.25 / 1.50 | +0.10 / +0.00 / -1.50 |" in text
     assert "| Dragging | Diffusion policy | " not in text.split("Steady pull per world axis")[1].split("##")[0]
+    from admitdiff.evaluation.report import cells_table, find_runs
+
+    cells = cells_table(*find_runs([res])).split("The steady pull per world axis")[1]   # the cells-block kind
+    assert "| drawer_admitdiff | 0.50 / 0.25 / 1.50 | +0.10 / +0.00 / -1.50 |" in cells
+    assert "| drawer_dp |" not in cells.split("Seeds:")[0]
 
 
 def test_report_reads_results_written_before_the_tracking_columns(tmp_path):

@@ -179,15 +179,21 @@ def steady_axes_table(cells) -> str:
     """Per (task, method) with per-axis figures: the steady pull's RMSE and mean of F_d − F on each world axis (N;
     means over episodes). A bias near the RMSE is a standing offset (a pose error against a stiff axis), a small
     one a fluctuation. Empty when no cell records them (results written before the columns)."""
-    rows = [(t, m, s) for t, m, s in _summaries(cells, keys.TASKS)
-            if math.isfinite(s.get("steady_rmse_x_n", math.nan))]
+    rows = [(f"{TASK_LABELS[t]} | {METHOD_LABELS[m]}", s) for t, m, s in _summaries(cells, keys.TASKS)]
+    return _axes_table("| Task | Method ", rows)
+
+
+def _axes_table(head: str, rows: list[tuple[str, dict]]) -> str:
+    """``rows`` (label cells, summary) with per-axis steady-pull figures, as a table after ``head``; '' if none."""
+    rows = [(label, s) for label, s in rows if math.isfinite(s.get("steady_rmse_x_n", math.nan))]
     if not rows:
         return ""
-    lines = ["| Task | Method | RMSE x / y / z (N) | mean F_d − F x / y / z (N) |", "|---|---|---|---|"]
-    for t, m, s in rows:
+    n_label = head.count("|")
+    lines = [f"{head}| RMSE x / y / z (N) | mean F_d − F x / y / z (N) |", "|---" * (n_label + 2) + "|"]
+    for label, s in rows:
         rm = " / ".join(_num(s[f"steady_rmse_{a}_n"], ".2f") for a in "xyz")
         bi = " / ".join(_num(s[f"steady_bias_{a}_n"], "+.2f") for a in "xyz")
-        lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {rm} | {bi} |")
+        lines.append(f"| {label} | {rm} | {bi} |")
     return "\n".join(lines)
 
 
@@ -439,7 +445,11 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
                      f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_mean_std_n'], '.1f')} (peak "
                      f"{_num(s['force_peak_median_n'], '.1f')}) | {outcomes} |")
     mismatched = seed_problems(runs)
-    md = ["\n".join(lines), "", seeds_line(runs, mismatched), ""]
+    md = ["\n".join(lines), ""]
+    axes = _axes_table("| Cell ", [(r.root.name, r.summary()) for r in sorted(runs, key=lambda r: r.root.name)])
+    if axes:
+        md += ["The steady pull per world axis (means over episodes):", "", axes, ""]
+    md += [seeds_line(runs, mismatched), ""]
     probs = problems + mismatched
     if probs:
         md += ["Missing or partial results:", ""] + [f"- {p}" for p in probs] + [""]
