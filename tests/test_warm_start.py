@@ -98,7 +98,8 @@ class RecordingPolicy(torch.nn.Module):
 
 def _td(valid_rows):
     valid = torch.tensor(valid_rows)[:, None].expand(-1, TA)
-    return TensorDict({keys.EE_POS: torch.zeros(len(valid_rows), TA, 3), CHUNK_VALID: valid}, batch_size=[len(valid_rows)])
+    n = len(valid_rows)
+    return TensorDict({keys.EE_POS: torch.zeros(n, TA, 3), CHUNK_VALID: valid}, batch_size=[n])
 
 
 def test_chunk_policy_warm_starts_from_the_previous_chunk_shifted_by_ta():
