@@ -26,6 +26,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from admitdiff.envs.base import EPISODE_SEED
 from admitdiff.models import rng
+from admitdiff.models.policy import check_warm_start
 
 LATENCY = "policy_latency_s"   # (1,) s, wall time of the forward pass that predicted this chunk (whole batch)
 
@@ -74,9 +75,8 @@ class ChunkPolicy(TensorDictModuleBase):
                  ensemble: float | None = None, warm_start: float | None = None):
         super().__init__()
         c = policy.config
-        if warm_start is not None and (c.sampler == "ddpm" or not c.edm.sigma_min < warm_start <= c.edm.sigma_max):
-            raise ValueError(f"warm_start must be in ({c.edm.sigma_min}, {c.edm.sigma_max}] with the teacher or "
-                             f"student sampler, got {warm_start!r} ({c.sampler})")
+        if warm_start is not None:
+            check_warm_start(c, warm_start)
         self.warm_start = None if warm_start is None else float(warm_start)
         self._prev: torch.Tensor | None = None    # (B, Tp, 28) each row's last predicted chunk (warm start)
         if ensemble is not None and (not float(ensemble) >= 0 or blend_points):
@@ -113,18 +113,21 @@ class ChunkPolicy(TensorDictModuleBase):
             x = td.get(key)                                      # (B, Ta, ...) or (Ta, ...)
             x = x if batched else x.unsqueeze(0)
             window[key] = x[:, -self.obs_horizon:].to(self.policy.device)   # (B, To, ...)
+        seeded = EPISODE_SEED in td.keys()
+        stateful = seeded or self.warm_start is not None or self.blend_points or self.ensemble is not None
+        fresh = self._fresh(td, batched) if stateful else None          # (B,) bool, read once per call
         t0 = time.perf_counter()
-        gen = self._episode_generators(td, batched) if EPISODE_SEED in td.keys() else self.generator
+        gen = self._episode_generators(td, batched, fresh) if seeded else self.generator
         if self.warm_start is None:
             chunk = self.policy.predict_chunk(window, gen, self.num_steps)             # (B, Tp, 28)
         else:
-            chunk = self._warm_chunk(window, gen, self._fresh(td, batched))
+            chunk = self._warm_chunk(window, gen, fresh)
         latency = time.perf_counter() - t0
         action = self.policy.executed_points(chunk).to(torch.float64).cpu()          # (B, Ta, 28)
         if self.blend_points:
-            action = self._blend(action, chunk.to(torch.float64).cpu(), self._fresh(td, batched))
+            action = self._blend(action, chunk.to(torch.float64).cpu(), fresh)
         elif self.ensemble is not None:
-            action = self._ensemble(chunk.to(torch.float64).cpu(), self._fresh(td, batched))
+            action = self._ensemble(chunk.to(torch.float64).cpu(), fresh)
         lat = torch.full((action.shape[0], 1), latency, dtype=torch.float64)
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])
@@ -156,11 +159,11 @@ class ChunkPolicy(TensorDictModuleBase):
         self._prev = chunk.detach().clone()
         return chunk
 
-    def _episode_generators(self, td: TensorDictBase, batched: bool) -> list[torch.Generator]:
+    def _episode_generators(self, td: TensorDictBase, batched: bool, fresh: torch.Tensor) -> list[torch.Generator]:
         """One generator per batch row, (re)seeded from the row's world seed when its episode starts."""
         seeds = td.get(EPISODE_SEED)                             # (B, Ta, 1) or (Ta, 1): the same in a chunk
         seeds = seeds.reshape(seeds.shape[0] if batched else 1, -1)[:, -1]                   # (B,)
-        fresh = self._fresh(td, batched).tolist()
+        fresh = fresh.tolist()
         if len(self._streams) != len(seeds):
             self._streams = [None] * len(seeds)
         for b, (s, new) in enumerate(zip(seeds.tolist(), fresh)):

@@ -441,12 +441,12 @@ def effective_admittance(task: str, overrides: Mapping[str, Any] | None) -> dict
     from admitdiff.control.admittance import AdmittanceConfig
     from admitdiff.envs import task_config
 
-    base = task_config(task).admittance
+    merged = AdmittanceConfig.merged(task_config(task).admittance, overrides)
     try:
-        AdmittanceConfig.from_dict(base, overrides)
+        AdmittanceConfig.from_dict(merged)
     except ValueError as e:
         raise UserError(f"eval: {e}") from None
-    return AdmittanceConfig.merged(base, overrides)
+    return merged
 
 
 def _policy_device(device: str, backend: str) -> torch.device:

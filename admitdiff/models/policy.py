@@ -252,9 +252,7 @@ class AdmitDiffPolicy(nn.Module):
         e = c.edm
         start = e.sigma_max
         if init is not None:
-            if c.sampler == "ddpm" or init_sigma is None or not e.sigma_min < init_sigma <= e.sigma_max:
-                raise ValueError(f"a warm start needs the teacher or student sampler and sigma_min < init_sigma <= "
-                                 f"sigma_max ({e.sigma_min}, {e.sigma_max}); got {c.sampler}, {init_sigma!r}")
+            check_warm_start(c, init_sigma)
             if tuple(init.shape) != shape:
                 raise ValueError(f"warm-start init must have shape {shape}, got {tuple(init.shape)}")
             start = float(init_sigma)
@@ -354,6 +352,15 @@ class AdmitDiffPolicy(nn.Module):
         if bad or unexpected:
             raise RuntimeError(f"teacher -> student weight transfer mismatch: missing {bad}, unexpected {unexpected}")
         return student
+
+
+def check_warm_start(config: PolicyConfig, sigma: float | None) -> None:
+    """A warm start's noise level (:meth:`AdmitDiffPolicy.sample`'s ``init_sigma``, ``ChunkPolicy``'s
+    ``warm_start``) must lie in (sigma_min, sigma_max] of an EDM sampler (teacher or student); ValueError else."""
+    e = config.edm
+    if config.sampler == "ddpm" or sigma is None or not e.sigma_min < sigma <= e.sigma_max:
+        raise ValueError(f"a warm start: warm_start must be in ({e.sigma_min}, {e.sigma_max}] with the teacher or "
+                         f"student sampler, got {sigma!r} ({config.sampler})")
 
 
 def _get(obs: Mapping[str, Any], key: str, config: PolicyConfig) -> Tensor:
