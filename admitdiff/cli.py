@@ -89,7 +89,7 @@ def _force_limit(text: str) -> float | str:
     return "off" if text.strip().lower() == "off" else _positive_float(text)
 
 
-def _admittance_field(text: str) -> tuple[str, object]:
+def admittance_field(text: str) -> tuple[str, object]:
     """argparse type of ``--admittance``: ``FIELD=VALUE``, the value read as YAML (``stiffness=[3000,1000,1000]``,
     ``max_speed_m_s=0.2``, ``force_limit_n=null``); the field and the value are checked by ``AdmittanceConfig``."""
     import yaml
@@ -212,7 +212,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                address=args.address, split=args.split, num_steps=args.num_steps,
                                dp_inference=args.dp_inference, execute_points=args.execute_points,
                                blend_points=args.blend, ensemble=args.ensemble, device=args.device,
-                               admittance_overrides=overrides, warm_start=args.warm_start)
+                               admittance_overrides=overrides, warm_start=args.warm_start,
+                               finger_cutoff_hz=args.finger_cutoff)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -372,10 +373,13 @@ def _add_eval_commands(sub) -> None:
                     help="start each chunk's sampler from the previous chunk (shifted by the executed points) "
                          "noised to SIGMA (normalized action units; SDEdit) instead of pure noise (issue 23; "
                          "teacher and student exports; default off, the paper's sampling)")
+    ev.add_argument("--finger-cutoff", type=_positive_float, default=None, metavar="HZ",
+                    help="low-pass the executed finger targets (first order, HZ cut-off at the 10 Hz policy rate) "
+                         "across points and chunks (issue 23; default off, the fingers as predicted)")
     ev.add_argument("--force-limit", type=_force_limit, default=None, metavar="N|off",
                     help="the protective force limit (N) every controller backs off at, or 'off' (default: the "
                          "task's admittance.force_limit_n); meta.json records the admittance config that ran")
-    ev.add_argument("--admittance", type=_admittance_field, action="append", metavar="FIELD=VALUE",
+    ev.add_argument("--admittance", type=admittance_field, action="append", metavar="FIELD=VALUE",
                     help="replace a field of the task's admittance config in every env, the value as YAML (e.g. "
                          "stiffness=[3000,1000,1000] for per-axis N/m, damping=...); repeatable; meta.json "
                          "records the config that ran")

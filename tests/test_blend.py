@@ -113,3 +113,41 @@ def test_temporal_ensemble_forgets_a_reset_episode_and_refuses_bad_settings():
         ChunkPolicy(policy=OffsetPolicy(), ensemble=-1.0)
     with pytest.raises(ValueError, match="ensemble"):
         ChunkPolicy(policy=OffsetPolicy(), ensemble=0.01, blend_points=1)
+
+
+class AlternatingFingers(OffsetPolicy):
+    """Every finger target alternates +W, -W from step to step (the 5 Hz Nyquist wobble at 10 Hz); x as above."""
+
+    def predict_chunk(self, window, generator=None, num_steps=None):
+        chunk = super().predict_chunk(window, generator, num_steps)
+        steps = (self.calls - 1) * TA + torch.arange(TP) - (TO - 1)
+        chunk[..., keys.ACTION_FINGERS] = W * (1.0 - 2.0 * (steps % 2)).to(torch.float64)[None, :, None]
+        return chunk
+
+
+W = 0.05   # rad
+
+
+def test_finger_lowpass_damps_a_wobble_to_the_first_order_closed_form():
+    """y_k = y_{k-1} + a (x_k - y_{k-1}) with x_k = W (-1)^k, a = dt / (dt + 1 / (2 pi f)), from y_0 = x_0 = +W:
+    y_k = A (-1)^k + (W - A) (1 - a)^k with A = a W / (2 - a) (the particular solution plus the decaying
+    homogeneous one); at f = 1 Hz, dt = 0.1 s: a = 0.38587, steady amplitude A = 0.01195 rad, a quarter of W."""
+    a = 0.1 / (0.1 + 1.0 / (2.0 * torch.pi))
+    amp = a * W / (2.0 - a)
+    module = ChunkPolicy(policy=AlternatingFingers(), finger_cutoff_hz=1.0)
+    out = []
+    for c in range(5):
+        td = TensorDict({keys.EE_POS: torch.zeros(TA, 3), CHUNK_VALID: torch.full((TA,), c > 0)}, batch_size=())
+        out.append(module(td)["action"])
+    out = torch.cat(out)                                       # (20, 28)
+    k = torch.arange(len(out), dtype=torch.float64)
+    want = amp * (-1.0) ** k + (W - amp) * (1.0 - a) ** k
+    assert torch.allclose(out[:, keys.ACTION_FINGERS], want[:, None].expand(-1, keys.FINGER_DIM), atol=1e-12)
+    assert abs(float(out[-1, 9])) == pytest.approx(0.011952, abs=1e-5)
+    assert torch.allclose(out[:, 0], V * k)                    # the pose channels pass untouched
+    # a fresh episode starts from its own first point, not from the last one's filter state
+    td = TensorDict({keys.EE_POS: torch.zeros(TA, 3), CHUNK_VALID: torch.zeros(TA, dtype=torch.bool)}, [])
+    first = module(td)["action"][0, keys.ACTION_FINGERS]
+    assert torch.allclose(first, torch.full((keys.FINGER_DIM,), W, dtype=torch.float64))   # step 20: +W
+    with pytest.raises(ValueError, match="cutoff_hz"):
+        ChunkPolicy(policy=AlternatingFingers(), finger_cutoff_hz=0.0)

@@ -137,6 +137,32 @@ def test_noise_varies_the_demonstration_not_the_world(drawer_sim):
     assert not np.allclose(a.steps[DEMO_POINT], b.steps[DEMO_POINT])
 
 
+def test_point_hook_replaces_the_executed_point(drawer_sim):
+    """A hook that holds every finger target at a posture the drawer demonstrator never commands early on
+    (joint 0 at 0.6 rad, every other at 0): the record keeps the hooked points, and the simulated joint
+    follows them, not the demonstrator (whose joint 0 ends the first 1.5 s at about 0.2 rad)."""
+    target = np.zeros(keys.FINGER_DIM)
+    target[0] = 0.6
+    seen = []
+
+    def hold_fingers(step, point, phase):
+        seen.append(step)
+        point[keys.ACTION_FINGERS] = target
+        return point
+
+    rec = run_episode("drawer", 4, sim=drawer_sim, max_seconds=1.5, point_hook=hold_fingers,
+                      admittance_overrides={"stiffness": [3000.0, 100.0, 100.0]})
+    plain = run_episode("drawer", 4, sim=drawer_sim, max_seconds=1.5)
+    assert seen == list(range(rec.n_steps))
+    assert np.array_equal(rec.steps[DEMO_POINT][:, keys.ACTION_FINGERS], np.tile(target, (rec.n_steps, 1)))
+    reached = rec.steps[keys.FINGERS][-1, 0]
+    assert abs(reached - 0.6) < 0.15 and abs(plain.steps[keys.FINGERS][-1, 0] - 0.6) > 0.3, reached
+    assert rec.meta["info"]["admittance"]["stiffness"] == [3000.0, 100.0, 100.0]
+    assert plain.meta["info"]["admittance"]["stiffness"] == [3000.0, 3000.0, 3000.0]   # conf/task/drawer.yaml
+    with pytest.raises(ValueError, match="point_hook returned shape"):
+        run_episode("drawer", 4, sim=drawer_sim, max_seconds=0.3, point_hook=lambda step, point, phase: point[:3])
+
+
 def test_render_records_uint8_images_at_the_policy_rate():
     rec = run_episode("drawer", 0, render=True, max_seconds=0.3)
     img = rec.steps[keys.IMAGE_GLOBAL]

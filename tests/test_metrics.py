@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
+from admitdiff import keys
 from admitdiff.evaluation.metrics import (contact_force_stats, contact_mask, episode_metrics, rms_jerk,
                                           tracking_rmse, wilson_interval)
 
@@ -172,6 +173,12 @@ def test_handover_steps_and_limit_hits():
                          dt=DT, points=pts, chunk_len=4, force_limited=counts[:, 2])
     assert em.handover_pd_m == pytest.approx(math.sqrt(26) * 1e-3) and em.inside_fd_n == 0.0
     assert em.force_limit_hits == 7
+    # the finger targets: constant inside a chunk, all 16 joints +0.05 rad at each hand-over: a step of
+    # 0.05 * sqrt(16) = 0.2 rad there, none inside
+    pts[:, keys.ACTION_FINGERS] = 0.05 * (t // 4)[:, None]
+    em = episode_metrics(success=True, duration_s=1.6, force=force, force_desired=force, pos=np.zeros((800, 3)),
+                         dt=DT, points=pts, chunk_len=4)
+    assert em.handover_finger_rad == pytest.approx(0.2) and em.inside_finger_rad == 0.0
 
 
 def test_steady_motion_leaves_out_the_start_the_stop_and_the_rest():

@@ -31,6 +31,7 @@ import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -287,11 +288,12 @@ class EpisodeRecord:
 DEMO_OBS_KEYS = (keys.EE_POS, keys.EE_ROT6D, keys.FINGERS, keys.WRENCH, keys.WRENCH_EE, keys.OBJECT_STATE)
 
 
-def demo_env(sim, mode: str = "admittance", max_seconds: float | None = None):
+def demo_env(sim, mode: str = "admittance", max_seconds: float | None = None, admittance_overrides: dict | None = None):
     """The execution path of demonstrations over a built ``TaskSim`` (or ``RobosuiteSim``):
     ``TransformedEnv(AdmitDiffEnv, ChunkExecution(action_horizon=1))`` (``RobosuiteEnv`` for a robosuite
     task): one reactive decision per 10 Hz step, run to the demonstrator's end (no termination on success).
-    The env does not close ``sim`` (a collection worker reuses it)."""
+    ``admittance_overrides``: fields of the task's admittance config to replace (as ``admitdiff eval
+    --admittance``). The env does not close ``sim`` (a collection worker reuses it)."""
     from torchrl.envs import TransformedEnv
 
     from admitdiff.envs.transforms import ChunkExecution
@@ -299,11 +301,13 @@ def demo_env(sim, mode: str = "admittance", max_seconds: float | None = None):
     if keys.is_robosuite(sim.task_name):
         from admitdiff.envs.robosuite_env import RobosuiteEnv
 
-        base = RobosuiteEnv(sim.task_name, sim=sim, end_on_success=False, max_seconds=max_seconds)
+        base = RobosuiteEnv(sim.task_name, sim=sim, end_on_success=False, max_seconds=max_seconds,
+                            admittance_overrides=admittance_overrides)
     else:
         from admitdiff.envs.base import AdmitDiffEnv
 
-        base = AdmitDiffEnv(sim.task_name, sim=sim, end_on_success=False, max_seconds=max_seconds)
+        base = AdmitDiffEnv(sim.task_name, sim=sim, end_on_success=False, max_seconds=max_seconds,
+                            admittance_overrides=admittance_overrides)
     return TransformedEnv(base, ChunkExecution(mode=mode, action_horizon=1))
 
 
@@ -315,7 +319,7 @@ def observation(td) -> dict[str, np.ndarray]:
     return {k: td.get(k)[-1].numpy() for k in names}
 
 
-def _demo_class(task_name: str) -> type[Demonstrator]:
+def demo_class(task_name: str) -> type[Demonstrator]:
     from admitdiff.demos import DEMONSTRATORS  # registry lives in the package (imports every demo module)
 
     if task_name not in DEMONSTRATORS:
@@ -329,7 +333,7 @@ def _demo_class(task_name: str) -> type[Demonstrator]:
 def make_sim(task_name: str, render: bool = False, **kw):
     """A TaskSim for ``task_name`` (no cameras unless ``render``); a RobosuiteSim for a robosuite task
     (low-dimensional only)."""
-    _demo_class(task_name)  # fail on an unknown task before building anything
+    demo_class(task_name)  # fail on an unknown task before building anything
     if keys.is_robosuite(task_name):
         if render:
             raise ValueError(f"{task_name}: robosuite tasks are collected without cameras here (low-dimensional)")
@@ -342,7 +346,9 @@ def make_sim(task_name: str, render: bool = False, **kw):
 
 
 def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, noise: DemoNoise | None = None,
-                mode: str = "admittance", max_seconds: float | None = None) -> EpisodeRecord:
+                mode: str = "admittance", max_seconds: float | None = None,
+                point_hook: Callable[[int, np.ndarray, int], np.ndarray] | None = None,
+                admittance_overrides: dict | None = None) -> EpisodeRecord:
     """Run one randomized scripted demonstration of ``task_name`` with world seed ``seed``.
 
     ``sim`` may be a reused TaskSim of the same task (it is reset here; pass ``render=True`` only if it has
@@ -351,9 +357,14 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
     done, the task reports a failure, the wrist force passes ``UNSTABLE_FORCE_N`` (a numerical blow-up;
     marked failed), or after ``max_seconds`` (default: the task's ``episode_seconds``). Success is the
     task's predicate at the end.
+
+    ``point_hook(step, point, phase)`` (optional) returns the (28,) point actually executed in place of the
+    demonstrator's (``phase``: the index of its phase in ``phase_names``): a measurement's perturbation
+    (``tools/contact_sensitivity.py``). The record keeps the executed point. ``admittance_overrides``: fields
+    of the task's admittance config to replace (:func:`demo_env`; the record's ``info.admittance`` shows them).
     """
 
-    cls = _demo_class(task_name)
+    cls = demo_class(task_name)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     seed = int(seed)
@@ -363,7 +374,7 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
         raise ValueError(f"run_episode({task_name!r}): the given sim runs task {sim.task_name!r}")
     if render and getattr(sim, "cameras", None) is None:
         raise ValueError("run_episode(render=True) needs a sim built with cameras (make_sim(task, render=True))")
-    env = demo_env(sim, mode, max_seconds)
+    env = demo_env(sim, mode, max_seconds, admittance_overrides)
     env.base_env.seed_next_episode(seed)
     td = env.reset()
     base = env.base_env
@@ -378,6 +389,11 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
         point = demo.act(obs)
         if point is None:
             break
+        if point_hook is not None:
+            hooked = np.asarray(point_hook(len(rows.get(DEMO_PHASE, ())), point.copy(), demo.last_phase), point.dtype)
+            if hooked.shape != point.shape:
+                raise ValueError(f"point_hook returned shape {hooked.shape}, expected {point.shape}")
+            point = hooked
         nxt = env.step(td.set("action", torch.from_numpy(point)[None]))["next"]
         after = observation(nxt) if render else _without_images(observation(nxt))
         row = dict(obs)

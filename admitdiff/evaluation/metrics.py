@@ -228,6 +228,8 @@ class EpisodeMetrics:
     inside_pd_m: float = math.nan         # mean |p_d step| between points inside a chunk in contact, m
     handover_fd_n: float = math.nan       # mean |F_d step| at chunk hand-overs in contact, N
     inside_fd_n: float = math.nan         # mean |F_d step| inside a chunk in contact, N
+    handover_finger_rad: float = math.nan  # mean |finger-target step| (16-joint norm) at hand-overs in contact, rad
+    inside_finger_rad: float = math.nan    # the same inside a chunk in contact, rad
     steady_rmse_x_n: float = math.nan     # steady-pull RMSE of F_d − F per world axis, N (admittance mode)
     steady_rmse_y_n: float = math.nan
     steady_rmse_z_n: float = math.nan
@@ -263,8 +265,9 @@ def episode_metrics(*, success: bool, duration_s: float, force, force_desired, p
         step_contact = contact[: len(pts) * (len(contact) // max(len(pts), 1))].reshape(len(pts), -1).any(axis=1)
         hp = handover_steps(pts[:, keys.ACTION_POS], chunk_len, step_contact)
         hf = handover_steps(pts[:, keys.ACTION_FORCE], chunk_len, step_contact)
+        hg = handover_steps(pts[:, keys.ACTION_FINGERS], chunk_len, step_contact)
         extra.update(handover_pd_m=hp["handover"], inside_pd_m=hp["inside"], handover_fd_n=hf["handover"],
-                     inside_fd_n=hf["inside"])
+                     inside_fd_n=hf["inside"], handover_finger_rad=hg["handover"], inside_finger_rad=hg["inside"])
     return EpisodeMetrics(success=bool(success), duration_s=float(duration_s), tracking_rmse_n=rmse,
                           jerk_rms=rms_jerk(pos, dt),
                           latency_ms_p50=float(np.median(lat) * 1e3) if lat.size else math.nan, **stats, **extra)

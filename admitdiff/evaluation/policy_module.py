@@ -14,6 +14,10 @@ averages many independent samples, so the spread of the sampler shrinks by up to
 number. ``warm_start = sigma`` starts each chunk's sampler from the previous chunk's prediction for the same
 times (shifted by the Ta executed points, its last point held), noised to ``sigma`` (SDEdit): consecutive
 chunks then agree in what that noise level does not reach, instead of being independent draws.
+``finger_cutoff_hz = f`` low-passes the executed finger targets (first order, ``geometry_np.lowpass_alpha`` at
+the 10 Hz policy rate) across points and chunks: a wobble of the predicted grasp from chunk to chunk (which the
+position-controlled fingers press into the handle, and the wrist sensor reads as force) is damped, while a slow
+closing of the hand passes.
 """
 
 from __future__ import annotations
@@ -24,7 +28,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from admitdiff import keys
 from admitdiff.envs.base import EPISODE_SEED
+from admitdiff.geometry_np import lowpass_alpha
 from admitdiff.models import rng
 from admitdiff.models.policy import check_warm_start
 
@@ -56,6 +62,10 @@ class ChunkPolicy(TensorDictModuleBase):
             each chunk's sampler starts from the row's previous chunk, shifted by Ta (``AdmitDiffPolicy.sample``'s
             ``init``); a fresh episode's first chunk is a full sample. None (default): every chunk from pure
             noise (the paper). Teacher and student samplers; with either of the options above or alone.
+        finger_cutoff_hz (float, optional): f > 0 (Hz): every executed point's 16 finger targets (rad) pass a
+            first-order low-pass y += a (x - y), a = ``lowpass_alpha(f, 0.1 s)``, applied after the options
+            above, point by point and across chunks; a fresh episode starts from its first point. None
+            (default): the fingers as predicted (the paper).
 
     Writes ``action`` (..., Ta, 28) float64, the executed points of the predicted chunk
     (``AdmitDiffPolicy.executed_points``: indices To - 1 .. To - 2 + Ta), and ``policy_latency_s`` (..., 1).
@@ -72,9 +82,12 @@ class ChunkPolicy(TensorDictModuleBase):
     """
 
     def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None, blend_points: int = 0,
-                 ensemble: float | None = None, warm_start: float | None = None):
+                 ensemble: float | None = None, warm_start: float | None = None,
+                 finger_cutoff_hz: float | None = None):
         super().__init__()
         c = policy.config
+        self.finger_alpha = None if finger_cutoff_hz is None else lowpass_alpha(finger_cutoff_hz, keys.POLICY_DT)
+        self._fingers: torch.Tensor | None = None   # (B, 16) each row's last executed finger targets, rad
         if warm_start is not None:
             check_warm_start(c, warm_start)
         self.warm_start = None if warm_start is None else float(warm_start)
@@ -114,7 +127,8 @@ class ChunkPolicy(TensorDictModuleBase):
             x = x if batched else x.unsqueeze(0)
             window[key] = x[:, -self.obs_horizon:].to(self.policy.device)   # (B, To, ...)
         seeded = EPISODE_SEED in td.keys()
-        stateful = seeded or self.warm_start is not None or self.blend_points or self.ensemble is not None
+        stateful = seeded or self.warm_start is not None or self.blend_points or self.ensemble is not None or \
+            self.finger_alpha is not None
         fresh = self._fresh(td, batched) if stateful else None          # (B,) bool, read once per call
         t0 = time.perf_counter()
         gen = self._episode_generators(td, batched, fresh) if seeded else self.generator
@@ -128,6 +142,8 @@ class ChunkPolicy(TensorDictModuleBase):
             action = self._blend(action, chunk.to(torch.float64).cpu(), fresh)
         elif self.ensemble is not None:
             action = self._ensemble(chunk.to(torch.float64).cpu(), fresh)
+        if self.finger_alpha is not None:
+            action = self._lowpass_fingers(action, fresh)
         lat = torch.full((action.shape[0], 1), latency, dtype=torch.float64)
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])
@@ -214,4 +230,17 @@ class ChunkPolicy(TensorDictModuleBase):
             w = torch.exp(-self.ensemble * torch.arange(len(cover), dtype=torch.float64))    # (k,)
             w = w[None] * self._kept[:, cover].to(torch.float64)                            # (B, k)
             out[:, j] = (w[..., None] * vals).sum(1) / w.sum(1, keepdim=True)
+        return out
+
+    def _lowpass_fingers(self, action: torch.Tensor, fresh: torch.Tensor) -> torch.Tensor:
+        """``action`` (B, Ta, 28) with its finger targets low-passed point by point from each row's last one
+        (a fresh row, or a batch of another size, starts from its first point: y_0 = x_0)."""
+        out, a = action.clone(), self.finger_alpha
+        x = action[:, :, keys.ACTION_FINGERS]                                          # (B, Ta, 16) rad
+        prev = self._fingers if self._fingers is not None and self._fingers.shape[0] == x.shape[0] else x[:, 0]
+        y = torch.where(fresh[:, None], x[:, 0], prev)                                 # (B, 16)
+        for j in range(x.shape[1]):
+            y = y + a * (x[:, j] - y)
+            out[:, j, keys.ACTION_FINGERS] = y
+        self._fingers = y.clone()
         return out

@@ -457,8 +457,12 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
 
 
 def _warm_note(execution: dict) -> str:
-    """', warm start sigma' for a cell whose chunks were warm-started (``eval --warm-start``), else ''."""
-    return f", warm start {execution['warm_start']:g}" if execution.get("warm_start") is not None else ""
+    """', warm start sigma' for a cell whose chunks were warm-started (``eval --warm-start``), ', fingers
+    low-passed at f Hz' for one run with ``eval --finger-cutoff``; '' for neither."""
+    notes = [f"warm start {execution['warm_start']:g}"] if execution.get("warm_start") is not None else []
+    if execution.get("finger_cutoff_hz") is not None:
+        notes.append(f"fingers low-passed at {execution['finger_cutoff_hz']:g} Hz")
+    return "".join(f", {n}" for n in notes)
 
 
 def tables_markdown(runs: list[RunResults], problems: list[str]) -> str:

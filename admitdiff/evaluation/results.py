@@ -35,6 +35,9 @@ TRACKING_FIELDS = ("steady_rmse_n", "steady_fraction", "chatter_n2", "force_limi
 # the steady pull per world axis: RMSE and mean of F_d - F (N); absent (NaN) from results written before them
 AXIS_FIELDS = tuple(f"steady_{k}_{a}_n" for k in ("rmse", "bias") for a in "xyz")
 TRACKING_FIELDS = TRACKING_FIELDS + AXIS_FIELDS
+# the finger targets' steps at chunk hand-overs and inside chunks in contact (rad); NaN in results before them
+FINGER_FIELDS = ("handover_finger_rad", "inside_finger_rad")
+TRACKING_FIELDS = TRACKING_FIELDS + FINGER_FIELDS
 # the task's progress coordinate at the episode's end (rollout.task_progress: drawer opening m, door hinge rad,
 # insertion depth m, robosuite:door hinge rad, robosuite:wipe fraction of the markers wiped); NaN where none
 PROGRESS_FIELDS = ("task_progress",)

@@ -112,6 +112,9 @@ class EpisodeAssembler:
 
 
 SPLITS = ("dev", "test")
+# the traces' 10 Hz finger channels (episode_record, traces/ep_<seed>.npz): (steps, 16) rad each
+FINGERS_CMD_10HZ = "fingers_cmd_10hz"   # the executed points' finger targets
+FINGERS_10HZ = "fingers_10hz"           # the finger joints reached after each step
 
 
 def evaluation_seeds(seed: int, trials: int, split: str = "dev") -> list[int]:
@@ -195,7 +198,8 @@ def _collect(env, module: ChunkPolicy, episodes: EpisodeAssembler, max_chunks: i
 
 def episode_record(ep: list[TensorDictBase], mode: str, task: str | None = None
                    ) -> tuple[dict, dict, list[np.ndarray] | None]:
-    """One episode (its chunk steps) -> (metrics row, 500 Hz traces, video frames or None). ``task`` names
+    """One episode (its chunk steps) -> (metrics row, traces, video frames or None): the 500 Hz traces of
+    ``TRACE_KEYS`` and the 10 Hz finger channels ``FINGERS_CMD_10HZ``, ``FINGERS_10HZ``. ``task`` names
     the steady pull's progress coordinate (``progress_index``; None: every post-transient contact sample)."""
     nxt = [s.get("next") for s in ep]
     valid = [n.get(CHUNK_VALID) for n in nxt]                        # (Ta,) each
@@ -206,6 +210,9 @@ def episode_record(ep: list[TensorDictBase], mode: str, task: str | None = None
     limits = torch.cat([n.get(keys.TRACE_LIMITS)[v] for n, v in zip(nxt, valid)]).numpy()     # (steps, 4)
     points = torch.cat([s.get("action")[v] for s, v in zip(ep, valid)]).numpy()              # (steps, 28)
     obj = torch.cat([ep[0].get(keys.OBJECT_STATE)[-1:]] + [n.get(keys.OBJECT_STATE)[v] for n, v in zip(nxt, valid)])
+    # 10 Hz finger channels beside the 500 Hz traces: the commanded targets and the joints reached after each step
+    tr[FINGERS_CMD_10HZ] = points[:, keys.ACTION_FINGERS]
+    tr[FINGERS_10HZ] = torch.cat([n.get(keys.FINGERS)[v] for n, v in zip(nxt, valid)]).numpy()
     m = episode_metrics(success=success, duration_s=steps * keys.POLICY_DT, force=tr[keys.TRACE_FORCE],
                         force_desired=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], dt=keys.PHYSICS_DT,
                         latencies_s=lat, mode=mode, moving=moving_mask(task, obj.numpy()),
@@ -313,7 +320,8 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
     ``evaluation.ray_backend``; ``address``: a running cluster, None starts a local one). Either gives an
     episode the same seed and the same sampler noise (``ChunkPolicy``). ``report``: filled with what the backend
     observed (``workers_lost``, ``episodes_rerun``). ``progress``: a progress-bar label, or None for no bar.
-    ``chunk_options``: ``ChunkPolicy``'s execution options (``blend_points``, ``ensemble``; issue 23).
+    ``chunk_options``: ``ChunkPolicy``'s execution options (``blend_points``, ``ensemble``, ``warm_start``,
+    ``finger_cutoff_hz``; issue 23).
     ``admittance_overrides``: fields of the task's admittance config every env replaces (its protective limit)."""
     from torchrl.envs import ParallelEnv, SerialEnv
 
@@ -350,7 +358,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
              address: str | None = None, split: str = "dev", dp_inference: str | None = None,
              execute_points: int | None = None, blend_points: int = 0, ensemble: float | None = None,
              device: str = "cpu", admittance_overrides: dict | None = None,
-             warm_start: float | None = None) -> dict:
+             warm_start: float | None = None, finger_cutoff_hz: float | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
     ``device``: where the policy runs (``"cuda"``: its batched forward passes on the GPU; the physics stays on
     the CPU workers; the sampler noise is drawn on the CPU either way, so both give the same episodes up to
@@ -362,7 +370,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     23 (off by default, the paper's execution): ``execute_points`` executes only the first n points of every
     chunk (To <= n <= the export's Ta) before predicting the next; ``blend_points`` / ``ensemble``: ``ChunkPolicy``'s
     cross-fade of the overlap / ACT's temporal ensembling; ``warm_start``: its sampler started from the previous
-    chunk noised to that sigma. ``admittance_overrides``: fields of the task's
+    chunk noised to that sigma; ``finger_cutoff_hz``: its low-pass of the executed finger targets (Hz).
+    ``admittance_overrides``: fields of the task's
     admittance config to replace in every env (``{"force_limit_n": None}``: no protective limit); meta.json
     records the config that ran (``admittance``)."""
     if task not in keys.ALL_TASKS:
@@ -387,6 +396,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     chunk_options = {"blend_points": int(blend_points), "ensemble": ensemble}
     if warm_start is not None:   # recorded only where used: earlier cells' meta.json stay what they were
         chunk_options["warm_start"] = float(warm_start)
+    if finger_cutoff_hz is not None:
+        chunk_options["finger_cutoff_hz"] = float(finger_cutoff_hz)
     try:
         ChunkPolicy(policy=policy, **chunk_options)
     except ValueError as e:
@@ -410,7 +421,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         rows.append(row)
         write_traces(run / "traces" / f"ep_{row['seed']}.npz", keys.PHYSICS_DT, force=tr[keys.TRACE_FORCE],
                      force_d=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], pos_d=tr[keys.TRACE_POS_DESIRED],
-                     pos_cmd=tr[keys.TRACE_POS_CMD])
+                     pos_cmd=tr[keys.TRACE_POS_CMD], fingers_cmd_10hz=tr[FINGERS_CMD_10HZ],
+                     fingers_10hz=tr[FINGERS_10HZ])
         if video and i < n_envs and frames is not None:
             _write_mp4(run / "videos" / f"ep_{row['seed']}.mp4", frames)
     write_episodes_csv(run / "episodes.csv", rows)
