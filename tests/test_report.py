@@ -75,6 +75,13 @@ def test_steady_axes_table_from_hand_numbers(tmp_path):
     cells = cells_table(*find_runs([res])).split("The steady pull per world axis")[1]   # the cells-block kind
     assert "| drawer_admitdiff | 0.50 / 0.25 / 1.50 | +0.10 / +0.00 / -1.50 |" in cells
     assert "| drawer_dp |" not in cells.split("Seeds:")[0]
+    assert "finger step" not in text                  # no cell records the finger targets' steps
+    # with them: hand-over 0.1 and 0.3 rad -> 0.200, inside 0.0 and 0.02 -> 0.010, after the axes columns
+    for r, (h, i) in zip(rows, ((0.1, 0.0), (0.3, 0.02))):
+        r.update(handover_finger_rad=h, inside_finger_rad=i)
+    write_episodes_csv(res / "drawer_admitdiff" / "episodes.csv", rows)
+    cells = cells_table(*find_runs([res])).split("The steady pull per world axis")[1]
+    assert "| drawer_admitdiff | 0.50 / 0.25 / 1.50 | +0.10 / +0.00 / -1.50 | 0.200 / 0.010 |" in cells
 
 
 def test_report_reads_results_written_before_the_tracking_columns(tmp_path):

@@ -184,16 +184,23 @@ def steady_axes_table(cells) -> str:
 
 
 def _axes_table(head: str, rows: list[tuple[str, dict]]) -> str:
-    """``rows`` (label cells, summary) with per-axis steady-pull figures, as a table after ``head``; '' if none."""
+    """``rows`` (label cells, summary) with per-axis steady-pull figures, as a table after ``head``; '' if none.
+    Where any row has the finger targets' steps (``results.FINGER_FIELDS``, since issue 23's session 18), a
+    column of them (rad, hand-over / inside a chunk, in contact) follows; tables of older cells stay as they were."""
     rows = [(label, s) for label, s in rows if math.isfinite(s.get("steady_rmse_x_n", math.nan))]
     if not rows:
         return ""
+    fingers = any(math.isfinite(s.get("handover_finger_rad", math.nan)) for _, s in rows)
     n_label = head.count("|")
-    lines = [f"{head}| RMSE x / y / z (N) | mean F_d − F x / y / z (N) |", "|---" * (n_label + 2) + "|"]
+    extra = " finger step hand-over / inside (rad) |" if fingers else ""
+    lines = [f"{head}| RMSE x / y / z (N) | mean F_d − F x / y / z (N) |{extra}",
+             "|---" * (n_label + 2 + fingers) + "|"]
     for label, s in rows:
         rm = " / ".join(_num(s[f"steady_rmse_{a}_n"], ".2f") for a in "xyz")
         bi = " / ".join(_num(s[f"steady_bias_{a}_n"], "+.2f") for a in "xyz")
-        lines.append(f"| {label} | {rm} | {bi} |")
+        fg = (f" {_num(s.get('handover_finger_rad', math.nan), '.3f')} / "
+              f"{_num(s.get('inside_finger_rad', math.nan), '.3f')} |") if fingers else ""
+        lines.append(f"| {label} | {rm} | {bi} |{fg}")
     return "\n".join(lines)
 
 
