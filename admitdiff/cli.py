@@ -213,7 +213,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                dp_inference=args.dp_inference, execute_points=args.execute_points,
                                blend_points=args.blend, ensemble=args.ensemble, device=args.device,
                                admittance_overrides=overrides, warm_start=args.warm_start,
-                               finger_cutoff_hz=args.finger_cutoff)
+                               samples_per_chunk=args.samples, finger_cutoff_hz=args.finger_cutoff)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -373,6 +373,9 @@ def _add_eval_commands(sub) -> None:
                     help="start each chunk's sampler from the previous chunk (shifted by the executed points) "
                          "noised to SIGMA (normalized action units; SDEdit) instead of pure noise (issue 23; "
                          "teacher and student exports; default off, the paper's sampling)")
+    ev.add_argument("--samples", type=_count(1), default=1, metavar="K",
+                    help="sample K chunks per observation (one batched pass) and execute their mean: the sampler's "
+                         "spread shrinks by sqrt(K) (issue 23; default 1, the paper)")
     ev.add_argument("--finger-cutoff", type=_positive_float, default=None, metavar="HZ",
                     help="low-pass the executed finger targets (first order, HZ cut-off at the 10 Hz policy rate) "
                          "across points and chunks (issue 23; default off, the fingers as predicted)")

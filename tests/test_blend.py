@@ -151,3 +151,53 @@ def test_finger_lowpass_damps_a_wobble_to_the_first_order_closed_form():
     assert torch.allclose(first, torch.full((keys.FINGER_DIM,), W, dtype=torch.float64))   # step 20: +W
     with pytest.raises(ValueError, match="cutoff_hz"):
         ChunkPolicy(policy=AlternatingFingers(), finger_cutoff_hz=0.0)
+
+
+class NoisyPolicy(OffsetPolicy):
+    """Every chunk point is MU + SIG n, n ~ N(0, 1) from the given generator(s) (``models.rng``): one
+    observation's chunks spread by SIG, their mean MU."""
+
+    def predict_chunk(self, window, generator=None, num_steps=None):
+        from admitdiff.models import rng
+
+        b = window[keys.EE_POS].shape[0]
+        self.rows_seen = b
+        return MU + SIG * rng.randn((b, TP, keys.ACTION_DIM), generator, device="cpu", dtype=torch.float64)
+
+
+MU, SIG = 0.3, 0.01
+
+
+@pytest.mark.parametrize("k", [1, 4, 16])
+def test_mean_of_k_samples_shrinks_the_spread_by_sqrt_k(k):
+    """The executed points' std over 2000 independent rows is SIG / sqrt(K) (the mean of K i.i.d. draws), their
+    mean MU; the policy sees the batch K times over in one call. Tolerance: the std estimate of 2000 x 4 x 28
+    normal values is within about 1 % (2 x 1 / sqrt(2 n))."""
+    policy = NoisyPolicy()
+    module = ChunkPolicy(policy=policy, samples_per_chunk=k)
+    td = TensorDict({keys.EE_POS: torch.zeros(2000, TA, 3), CHUNK_VALID: torch.zeros(2000, TA, dtype=torch.bool)},
+                    batch_size=[2000])
+    out = module(td)["action"]                                 # (2000, Ta, 28)
+    assert policy.rows_seen == 2000 * k
+    assert float(out.std()) == pytest.approx(SIG / k ** 0.5, rel=0.02)
+    assert float(out.mean()) == pytest.approx(MU, abs=4 * SIG / (k * out.numel()) ** 0.5)
+
+
+def test_mean_of_samples_keeps_each_episode_its_own_stream_and_refuses_warm_start():
+    """With per-episode generators (an ``episode_seed`` in the input), an episode's mean chunk is the same alone
+    or beside another episode (its K draws come from its own stream), and differs between world seeds."""
+    from admitdiff.envs.base import EPISODE_SEED
+
+    def run(seeds):
+        module = ChunkPolicy(policy=NoisyPolicy(), samples_per_chunk=4, seed=3)
+        n = len(seeds)
+        td = TensorDict({keys.EE_POS: torch.zeros(n, TA, 3), CHUNK_VALID: torch.zeros(n, TA, dtype=torch.bool),
+                         EPISODE_SEED: torch.tensor(seeds)[:, None, None].expand(n, TA, 1)}, batch_size=[n])
+        return module(td)["action"]
+
+    alone, pair = run([11]), run([7, 11])
+    assert torch.equal(alone[0], pair[1]) and not torch.allclose(pair[0], pair[1])
+    with pytest.raises(ValueError, match="samples_per_chunk"):
+        ChunkPolicy(policy=NoisyPolicy(), samples_per_chunk=2, warm_start=0.5)
+    with pytest.raises(ValueError, match="samples_per_chunk"):
+        ChunkPolicy(policy=NoisyPolicy(), samples_per_chunk=0)

@@ -14,7 +14,10 @@ averages many independent samples, so the spread of the sampler shrinks by up to
 number. ``warm_start = sigma`` starts each chunk's sampler from the previous chunk's prediction for the same
 times (shifted by the Ta executed points, its last point held), noised to ``sigma`` (SDEdit): consecutive
 chunks then agree in what that noise level does not reach, instead of being independent draws.
-``finger_cutoff_hz = f`` low-passes the executed finger targets (first order, ``geometry_np.lowpass_alpha`` at
+``samples_per_chunk = K`` draws K chunks for every observation in the same batched forward pass and executes
+their mean: the sampler's spread for one observation (the drawer's 7-11 mm per point, docs/results.md) shrinks
+by sqrt(K), at K times the network evaluations; the mean of a multimodal distribution can lie between its
+modes, as temporal ensembling's can. ``finger_cutoff_hz = f`` low-passes the executed finger targets (first order, ``geometry_np.lowpass_alpha`` at
 the 10 Hz policy rate) across points and chunks: a wobble of the predicted grasp from chunk to chunk (which the
 position-controlled fingers press into the handle, and the wrist sensor reads as force) is damped, while a slow
 closing of the hand passes.
@@ -62,6 +65,9 @@ class ChunkPolicy(TensorDictModuleBase):
             each chunk's sampler starts from the row's previous chunk, shifted by Ta (``AdmitDiffPolicy.sample``'s
             ``init``); a fresh episode's first chunk is a full sample. None (default): every chunk from pure
             noise (the paper). Teacher and student samplers; with either of the options above or alone.
+        samples_per_chunk (int): K >= 1 chunks sampled per observation (the batch rows repeated K times, each
+            episode's K draws in turn from its own generator), their mean the chunk; 1 (default): one sample
+            (the paper). Not with ``warm_start``.
         finger_cutoff_hz (float, optional): f > 0 (Hz): every executed point's 16 finger targets (rad) pass a
             first-order low-pass y += a (x - y), a = ``lowpass_alpha(f, 0.1 s)``, applied after the options
             above, point by point and across chunks; a fresh episode starts from its first point. None
@@ -83,9 +89,14 @@ class ChunkPolicy(TensorDictModuleBase):
 
     def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None, blend_points: int = 0,
                  ensemble: float | None = None, warm_start: float | None = None,
-                 finger_cutoff_hz: float | None = None):
+                 samples_per_chunk: int = 1, finger_cutoff_hz: float | None = None):
         super().__init__()
         c = policy.config
+        if isinstance(samples_per_chunk, bool) or int(samples_per_chunk) != samples_per_chunk or \
+                samples_per_chunk < 1 or (samples_per_chunk > 1 and warm_start is not None):
+            raise ValueError(f"samples_per_chunk must be an int >= 1 and not combined with warm_start, got "
+                             f"{samples_per_chunk!r} (warm_start={warm_start!r})")
+        self.samples_per_chunk = int(samples_per_chunk)
         self.finger_alpha = None if finger_cutoff_hz is None else lowpass_alpha(finger_cutoff_hz, keys.POLICY_DT)
         self._fingers: torch.Tensor | None = None   # (B, 16) each row's last executed finger targets, rad
         if warm_start is not None:
@@ -133,7 +144,7 @@ class ChunkPolicy(TensorDictModuleBase):
         t0 = time.perf_counter()
         gen = self._episode_generators(td, batched, fresh) if seeded else self.generator
         if self.warm_start is None:
-            chunk = self.policy.predict_chunk(window, gen, self.num_steps)             # (B, Tp, 28)
+            chunk = self._mean_chunk(window, gen)                                      # (B, Tp, 28)
         else:
             chunk = self._warm_chunk(window, gen, fresh)
         latency = time.perf_counter() - t0
@@ -148,6 +159,17 @@ class ChunkPolicy(TensorDictModuleBase):
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])
         return td
+
+    def _mean_chunk(self, window: dict, gen) -> torch.Tensor:
+        """(B, Tp, 28): the mean of ``samples_per_chunk`` chunks sampled for each row's window in one pass."""
+        k = self.samples_per_chunk
+        if k == 1:
+            return self.policy.predict_chunk(window, gen, self.num_steps)
+        rows = next(iter(window.values())).shape[0]
+        big = {key: v.repeat_interleave(k, dim=0) for key, v in window.items()}      # (B K, To, ...)
+        gens = [g for g in gen for _ in range(k)] if isinstance(gen, list) else gen
+        chunks = self.policy.predict_chunk(big, gens, self.num_steps)               # (B K, Tp, 28)
+        return chunks.reshape(rows, k, *chunks.shape[1:]).mean(dim=1)
 
     def _warm_chunk(self, window: dict, gen, fresh: torch.Tensor) -> torch.Tensor:
         """Predict (B, Tp, 28): rows with a previous chunk warm-started from it shifted by Ta (the last point
