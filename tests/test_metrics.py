@@ -7,8 +7,8 @@ import pytest
 from scipy.stats import binomtest
 
 from admitdiff import keys
-from admitdiff.evaluation.metrics import (contact_force_stats, contact_mask, episode_metrics, rms_jerk,
-                                          tracking_rmse, wilson_interval)
+from admitdiff.evaluation.metrics import (command_jitter, contact_force_stats, contact_mask, episode_metrics,
+                                          rms_jerk, tracking_rmse, wilson_interval)
 
 
 def test_contact_only_statistics():
@@ -196,3 +196,26 @@ def test_steady_motion_leaves_out_the_start_the_stop_and_the_rest():
     np.testing.assert_array_equal(m.reshape(-1, 50).any(1), steps == 0.005)
     assert moving_mask("wipe", obj) is None
     assert not moving_mask("drawer", np.zeros((5, 3))).any()   # never moved
+
+
+def test_command_jitter_is_zero_for_a_ramp_and_4a_for_an_alternation():
+    """Second differences in closed form: a constant-velocity ramp 0; y alternating +a, -a: |y[j+1] - 2 y[j] +
+    y[j-1]| = 4a at every step; z = c j^2 / 2: exactly c. A mask keeps only the centres it marks."""
+    j = np.arange(40, dtype=np.float64)
+    a, c = 1e-3, 2e-4
+    pts = np.stack([0.005 * j, a * (-1.0) ** j, 0.5 * c * j ** 2], axis=1)
+    x, y, z = command_jitter(pts)
+    assert x == pytest.approx(0.0, abs=1e-15) and y == pytest.approx(4 * a) and z == pytest.approx(c)
+    mask = np.zeros(40, bool)
+    mask[10:20] = True
+    pts[25:, 1] += 0.5                                  # a jump outside the mask does not count
+    assert command_jitter(pts, mask)[1] == pytest.approx(4 * a)
+    assert np.isnan(command_jitter(pts, np.zeros(40, bool))).all() and np.isnan(command_jitter(pts[:2])).all()
+    # through the episode's row: the executed points' p_d columns, in contact
+    full = np.zeros((40, 28))
+    full[:, :3] = pts
+    full[25:, 1] -= 0.5
+    force = np.tile([5.0, 0.0, 0.0], (40 * 50, 1))
+    em = episode_metrics(success=True, duration_s=4.0, force=force, force_desired=force, pos=np.zeros((2000, 3)),
+                         dt=DT, points=full, chunk_len=4)
+    assert em.pd_jitter_y_m == pytest.approx(4 * a) and em.pd_jitter_z_m == pytest.approx(c)

@@ -82,6 +82,13 @@ def test_steady_axes_table_from_hand_numbers(tmp_path):
     write_episodes_csv(res / "drawer_admitdiff" / "episodes.csv", rows)
     cells = cells_table(*find_runs([res])).split("The steady pull per world axis")[1]
     assert "| drawer_admitdiff | 0.50 / 0.25 / 1.50 | +0.10 / +0.00 / -1.50 | 0.200 / 0.010 |" in cells
+    # and the p_d jitter in mm: y 1 and 3 mm -> 2.00, x and z the same in both episodes
+    for r, jy in zip(rows, (1e-3, 3e-3)):
+        r.update(pd_jitter_x_m=4e-3, pd_jitter_y_m=jy, pd_jitter_z_m=5e-4)
+    write_episodes_csv(res / "drawer_admitdiff" / "episodes.csv", rows)
+    cells = cells_table(*find_runs([res])).split("The steady pull per world axis")[1]
+    assert "| finger step hand-over / inside (rad) | p_d jitter x / y / z (mm) |" in cells
+    assert "| +0.10 / +0.00 / -1.50 | 0.200 / 0.010 | 4.00 / 2.00 / 0.50 |" in cells
 
 
 def test_report_reads_results_written_before_the_tracking_columns(tmp_path):

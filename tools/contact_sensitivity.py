@@ -15,7 +15,8 @@ ensembling), on one channel at a time:
 
 Each configuration reports, averaged over the seeds, the steady-pull tracking RMSE (vector and per world axis,
 N), the chatter (N^2), the success count, and the size of the offsets as the evaluation's metrics see them in a
-policy's rollout (``handover_finger_rad``, ``handover_pd_m`` at hand-overs every ``--hold`` points), so a trained
+policy's rollout (``handover_finger_rad``, ``handover_pd_m`` at hand-overs every ``--hold`` points, the p_d
+jitter ``pd_jitter_{x,y,z}_m``), so a trained
 policy's hand-over steps (``episodes.csv`` of an ``admitdiff eval`` cell) can be read against these curves: the
 error a command wobble of that size makes in the demonstrator's own contact. Amplitude 0 is the demonstrator
 itself (the reference). ``--admittance`` replaces fields of the task's admittance config (as ``admitdiff eval
@@ -46,7 +47,7 @@ CHANNELS = {"fingers": keys.ACTION_FINGERS, "pd_yz": slice(1, 3)}   # the column
 UNIT = {"fingers": 1.0, "pd_yz": 1e-3}                             # --finger-rad is rad, --pd-mm is mm
 TAG = {"fingers": 1, "pd_yz": 2}                                     # separate random streams per channel
 COLUMNS = ("success", "steady_rmse_n", "steady_rmse_x_n", "steady_rmse_y_n", "steady_rmse_z_n", "chatter_n2",
-           "handover_finger_rad", "handover_pd_m")
+           "handover_finger_rad", "handover_pd_m", "pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m")
 
 
 def wobble(channel: str, amplitude: float, hold: int, seed: int, phase: int):

@@ -185,6 +185,24 @@ def handover_steps(points, chunk_len: int, mask=None) -> dict:
             "n_handover": int(at.sum()), "n_inside": int(inside.sum())}
 
 
+def command_jitter(points, mask=None) -> list[float]:
+    """RMS per column of the second difference p[j+1] - 2 p[j] + p[j-1] of a 10 Hz command sequence ``points``
+    (T, D), over the interior steps j with ``mask[j]`` (T,) bool (None: all); the unit of ``points``, NaN per
+    column where none is kept. Zero for a command moving at constant velocity: it measures the wobble about a
+    smooth path (a sampler's point-to-point spread), not the motion, which the step sizes of
+    :func:`handover_steps` also count."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2:
+        raise ValueError(f"points must have shape (T, D), got {p.shape}")
+    if len(p) < 3:
+        return [math.nan] * p.shape[1]
+    d2 = p[2:] - 2.0 * p[1:-1] + p[:-2]                          # (T - 2, D), centred at j = 1 .. T - 2
+    keep = np.ones(len(d2), bool) if mask is None else np.asarray(mask, bool)[1:-1]
+    if not keep.any():
+        return [math.nan] * p.shape[1]
+    return [float(v) for v in np.sqrt((d2[keep] ** 2).mean(axis=0))]
+
+
 def rms_jerk(pos, dt: float) -> float:
     """RMS of the third time derivative of a (T, 3) path sampled every ``dt`` s (m/s^3)."""
     p = _as_traj(pos, "pos")
@@ -230,6 +248,9 @@ class EpisodeMetrics:
     inside_fd_n: float = math.nan         # mean |F_d step| inside a chunk in contact, N
     handover_finger_rad: float = math.nan  # mean |finger-target step| (16-joint norm) at hand-overs in contact, rad
     inside_finger_rad: float = math.nan    # the same inside a chunk in contact, rad
+    pd_jitter_x_m: float = math.nan       # RMS second difference of the executed p_d per world axis in contact, m
+    pd_jitter_y_m: float = math.nan       # (command_jitter: 0 for a constant-velocity command)
+    pd_jitter_z_m: float = math.nan
     steady_rmse_x_n: float = math.nan     # steady-pull RMSE of F_d − F per world axis, N (admittance mode)
     steady_rmse_y_n: float = math.nan
     steady_rmse_z_n: float = math.nan
@@ -268,6 +289,8 @@ def episode_metrics(*, success: bool, duration_s: float, force, force_desired, p
         hg = handover_steps(pts[:, keys.ACTION_FINGERS], chunk_len, step_contact)
         extra.update(handover_pd_m=hp["handover"], inside_pd_m=hp["inside"], handover_fd_n=hf["handover"],
                      inside_fd_n=hf["inside"], handover_finger_rad=hg["handover"], inside_finger_rad=hg["inside"])
+        extra.update(zip(("pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m"),
+                         command_jitter(pts[:, keys.ACTION_POS], step_contact)))
     return EpisodeMetrics(success=bool(success), duration_s=float(duration_s), tracking_rmse_n=rmse,
                           jerk_rms=rms_jerk(pos, dt),
                           latency_ms_p50=float(np.median(lat) * 1e3) if lat.size else math.nan, **stats, **extra)

@@ -183,24 +183,27 @@ def steady_axes_table(cells) -> str:
     return _axes_table("| Task | Method ", rows)
 
 
+# optional columns of the per-axis table, shown where any row records them (issue 23, session 18): the finger
+# targets' steps at hand-overs / inside chunks (rad) and the executed p_d's jitter per world axis (mm)
+_AXES_EXTRA = ((("handover_finger_rad", "inside_finger_rad"), "finger step hand-over / inside (rad)", ".3f", 1.0),
+               (("pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m"), "p_d jitter x / y / z (mm)", ".2f", 1e3))
+
+
 def _axes_table(head: str, rows: list[tuple[str, dict]]) -> str:
     """``rows`` (label cells, summary) with per-axis steady-pull figures, as a table after ``head``; '' if none.
-    Where any row has the finger targets' steps (``results.FINGER_FIELDS``, since issue 23's session 18), a
-    column of them (rad, hand-over / inside a chunk, in contact) follows; tables of older cells stay as they were."""
+    The ``_AXES_EXTRA`` columns follow where any row has them; tables of older cells stay as they were."""
     rows = [(label, s) for label, s in rows if math.isfinite(s.get("steady_rmse_x_n", math.nan))]
     if not rows:
         return ""
-    fingers = any(math.isfinite(s.get("handover_finger_rad", math.nan)) for _, s in rows)
+    extra = [c for c in _AXES_EXTRA if any(math.isfinite(s.get(c[0][0], math.nan)) for _, s in rows)]
     n_label = head.count("|")
-    extra = " finger step hand-over / inside (rad) |" if fingers else ""
-    lines = [f"{head}| RMSE x / y / z (N) | mean F_d − F x / y / z (N) |{extra}",
-             "|---" * (n_label + 2 + fingers) + "|"]
+    lines = [f"{head}| RMSE x / y / z (N) | mean F_d − F x / y / z (N) |" + "".join(f" {c[1]} |" for c in extra),
+             "|---" * (n_label + 2 + len(extra)) + "|"]
     for label, s in rows:
-        rm = " / ".join(_num(s[f"steady_rmse_{a}_n"], ".2f") for a in "xyz")
-        bi = " / ".join(_num(s[f"steady_bias_{a}_n"], "+.2f") for a in "xyz")
-        fg = (f" {_num(s.get('handover_finger_rad', math.nan), '.3f')} / "
-              f"{_num(s.get('inside_finger_rad', math.nan), '.3f')} |") if fingers else ""
-        lines.append(f"| {label} | {rm} | {bi} |{fg}")
+        cells = [" / ".join(_num(s[f"steady_rmse_{a}_n"], ".2f") for a in "xyz"),
+                 " / ".join(_num(s[f"steady_bias_{a}_n"], "+.2f") for a in "xyz")]
+        cells += [" / ".join(_num(s.get(f, math.nan) * scale, fmt) for f in fields) for fields, _, fmt, scale in extra]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -37,7 +37,9 @@ AXIS_FIELDS = tuple(f"steady_{k}_{a}_n" for k in ("rmse", "bias") for a in "xyz"
 TRACKING_FIELDS = TRACKING_FIELDS + AXIS_FIELDS
 # the finger targets' steps at chunk hand-overs and inside chunks in contact (rad); NaN in results before them
 FINGER_FIELDS = ("handover_finger_rad", "inside_finger_rad")
-TRACKING_FIELDS = TRACKING_FIELDS + FINGER_FIELDS
+# the executed p_d's point-to-point wobble in contact per world axis (metrics.command_jitter, m); NaN before it
+JITTER_FIELDS = ("pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m")
+TRACKING_FIELDS = TRACKING_FIELDS + FINGER_FIELDS + JITTER_FIELDS
 # the task's progress coordinate at the episode's end (rollout.task_progress: drawer opening m, door hinge rad,
 # insertion depth m, robosuite:door hinge rad, robosuite:wipe fraction of the markers wiped); NaN where none
 PROGRESS_FIELDS = ("task_progress",)
