@@ -213,7 +213,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                                dp_inference=args.dp_inference, execute_points=args.execute_points,
                                blend_points=args.blend, ensemble=args.ensemble, device=args.device,
                                admittance_overrides=overrides, warm_start=args.warm_start,
-                               samples_per_chunk=args.samples, finger_cutoff_hz=args.finger_cutoff)
+                               samples_per_chunk=args.samples, ensemble_taper=args.ensemble_taper,
+                               finger_cutoff_hz=args.finger_cutoff)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))
@@ -373,6 +374,9 @@ def _add_eval_commands(sub) -> None:
                     help="start each chunk's sampler from the previous chunk (shifted by the executed points) "
                          "noised to SIGMA (normalized action units; SDEdit) instead of pure noise (issue 23; "
                          "teacher and student exports; default off, the paper's sampling)")
+    ev.add_argument("--ensemble-taper", action="store_true",
+                    help="with --ensemble: fade each chunk in and out (a Hann window over its points) instead of "
+                         "ACT's full-weight entry and exit at every hand-over (issue 23; default off)")
     ev.add_argument("--samples", type=_count(1), default=1, metavar="K",
                     help="sample K chunks per observation (one batched pass) and execute their mean: the sampler's "
                          "spread shrinks by sqrt(K) (issue 23; default 1, the paper)")

@@ -201,3 +201,26 @@ def test_mean_of_samples_keeps_each_episode_its_own_stream_and_refuses_warm_star
         ChunkPolicy(policy=NoisyPolicy(), samples_per_chunk=2, warm_start=0.5)
     with pytest.raises(ValueError, match="samples_per_chunk"):
         ChunkPolicy(policy=NoisyPolicy(), samples_per_chunk=0)
+
+
+def test_tapered_ensemble_fades_each_chunk_in_and_out_by_the_hann_closed_form():
+    """H = 7 points per prediction, Ta = 4: step 4c + j (c >= 1, j < 3) is covered by chunk c at its index j and
+    chunk c - 1 at index 4 + j, weights sin^2(pi (i + 1) / 8): j = 0: 0.1464 and 0.8536, j = 1: 0.5 and 0.5,
+    j = 2: 0.8536 and 0.1464 (m = 0). So y = D (c - 0.8536), D (c - 0.5), D (c - 0.1464), D c: steps of 0.146,
+    0.354, 0.354, 0.146 D where ACT's plain mean steps 0.5 D at the hand-over and 0.5 D after the overlap."""
+    module = ChunkPolicy(policy=OffsetPolicy(), ensemble=0.0, ensemble_taper=True)
+    pts = []
+    for c in range(3):
+        td = TensorDict({keys.EE_POS: torch.zeros(TA, 3), CHUNK_VALID: torch.full((TA,), c > 0)}, batch_size=())
+        pts.append(module(td)["action"])
+    y = torch.cat(pts)[:, 1] / D
+    s1, s3 = 0.14644660940672624, 0.8535533905932737       # sin^2(pi/8), sin^2(3 pi/8)
+    for c in (1, 2):
+        want = torch.tensor([c - s3, c - 0.5, c - s1, c], dtype=torch.float64)
+        assert torch.allclose(y[4 * c:4 * c + 4], want, atol=1e-12)
+    assert torch.allclose(y[:4], torch.zeros(4, dtype=torch.float64))          # chunk 0 alone
+    plain = _run_ensemble(0.0)[0, :, 1] / D
+    assert float(y.diff().abs().max()) == pytest.approx(0.5 - s1)            # 0.354 against ACT's 0.5
+    assert float(plain.diff().abs().max()) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="ensemble_taper needs ensemble"):
+        ChunkPolicy(policy=OffsetPolicy(), ensemble_taper=True)

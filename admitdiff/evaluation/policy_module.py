@@ -11,7 +11,10 @@ instead of one step of d. ``ensemble = m`` is ACT's temporal ensembling (Zhao et
 executed point is the weighted mean of the predictions of every kept chunk that covers its time, the k-th
 oldest weighted exp(-m k); with a short execution horizon (``admitdiff eval --execute-points``) each point
 averages many independent samples, so the spread of the sampler shrinks by up to the square root of their
-number. ``warm_start = sigma`` starts each chunk's sampler from the previous chunk's prediction for the same
+number. ACT's weights change the set of averaged chunks with a step at every hand-over (the newest enters, the
+oldest leaves, each at full weight); ``ensemble_taper`` multiplies each prediction's weight by a Hann window
+over its own points, so every chunk fades in and out (overlap-add) and the hand-over is as smooth as the rest.
+``warm_start = sigma`` starts each chunk's sampler from the previous chunk's prediction for the same
 times (shifted by the Ta executed points, its last point held), noised to ``sigma`` (SDEdit): consecutive
 chunks then agree in what that noise level does not reach, instead of being independent draws.
 ``samples_per_chunk = K`` draws K chunks for every observation in the same batched forward pass and executes
@@ -61,6 +64,9 @@ class ChunkPolicy(TensorDictModuleBase):
             the kept predictions of its step, oldest first, w_k = exp(-m k) (ACT's m = 0.01: nearly the plain
             mean). A fresh episode starts from its own first chunk. None (default): off. Not with
             ``blend_points``.
+        ensemble_taper (bool): with ``ensemble``, weight the kept prediction's point i (of its H = Tp - To + 1
+            points from the step it was made) by sin^2(pi (i + 1) / (H + 1)) too: new chunks enter and old ones
+            leave with small weights. False (default): ACT's weights alone.
         warm_start (float, optional): sigma (normalized action units, sigma_min < sigma <= sigma_max) at which
             each chunk's sampler starts from the row's previous chunk, shifted by Ta (``AdmitDiffPolicy.sample``'s
             ``init``); a fresh episode's first chunk is a full sample. None (default): every chunk from pure
@@ -89,7 +95,7 @@ class ChunkPolicy(TensorDictModuleBase):
 
     def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None, blend_points: int = 0,
                  ensemble: float | None = None, warm_start: float | None = None,
-                 samples_per_chunk: int = 1, finger_cutoff_hz: float | None = None):
+                 samples_per_chunk: int = 1, finger_cutoff_hz: float | None = None, ensemble_taper: bool = False):
         super().__init__()
         c = policy.config
         if isinstance(samples_per_chunk, bool) or int(samples_per_chunk) != samples_per_chunk or \
@@ -107,6 +113,9 @@ class ChunkPolicy(TensorDictModuleBase):
             raise ValueError(f"ensemble must be a number >= 0 (or None) and not combined with blend_points, got "
                              f"ensemble={ensemble!r}, blend_points={blend_points!r}")
         self.ensemble = None if ensemble is None else float(ensemble)
+        if ensemble_taper and ensemble is None:
+            raise ValueError("ensemble_taper needs ensemble (the decay m of temporal ensembling)")
+        self.ensemble_taper = bool(ensemble_taper)
         self._hist: torch.Tensor | None = None    # (B, K, H, 28) kept predictions (ensemble), oldest first
         self._age: list[int] = []                 # (K,) steps since each was predicted
         self._kept: torch.Tensor | None = None    # (B, K) bool: the prediction belongs to the row's episode
@@ -250,6 +259,9 @@ class ChunkPolicy(TensorDictModuleBase):
             cover = [k for k, a in enumerate(self._age) if a + j < horizon]            # oldest first
             vals = torch.stack([self._hist[:, k, self._age[k] + j] for k in cover], dim=1)   # (B, k, 28)
             w = torch.exp(-self.ensemble * torch.arange(len(cover), dtype=torch.float64))    # (k,)
+            if self.ensemble_taper:   # Hann window over each prediction's own index i = age + j of this step
+                i = torch.tensor([self._age[k] + j for k in cover], dtype=torch.float64)
+                w = w * torch.sin(torch.pi * (i + 1) / (horizon + 1)) ** 2
             w = w[None] * self._kept[:, cover].to(torch.float64)                            # (B, k)
             out[:, j] = (w[..., None] * vals).sum(1) / w.sum(1, keepdim=True)
         return out

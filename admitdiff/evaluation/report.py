@@ -468,8 +468,10 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
 
 def _warm_note(execution: dict) -> str:
     """', warm start sigma' for a cell whose chunks were warm-started (``eval --warm-start``), ', mean of K
-    samples' for ``eval --samples K``, ', fingers low-passed at f Hz' for ``eval --finger-cutoff``; '' for none."""
+    samples' for ``eval --samples K``, ', tapered' for ``--ensemble-taper``, ', fingers low-passed at f Hz' for ``eval --finger-cutoff``; '' for none."""
     notes = [f"warm start {execution['warm_start']:g}"] if execution.get("warm_start") is not None else []
+    if execution.get("ensemble_taper"):
+        notes.append("tapered")
     if execution.get("samples_per_chunk", 1) != 1:
         notes.append(f"mean of {execution['samples_per_chunk']} samples")
     if execution.get("finger_cutoff_hz") is not None:

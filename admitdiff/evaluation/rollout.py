@@ -321,7 +321,7 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
     episode the same seed and the same sampler noise (``ChunkPolicy``). ``report``: filled with what the backend
     observed (``workers_lost``, ``episodes_rerun``). ``progress``: a progress-bar label, or None for no bar.
     ``chunk_options``: ``ChunkPolicy``'s execution options (``blend_points``, ``ensemble``, ``warm_start``,
-    ``samples_per_chunk``, ``finger_cutoff_hz``; issue 23).
+    ``samples_per_chunk``, ``ensemble_taper``, ``finger_cutoff_hz``; issue 23).
     ``admittance_overrides``: fields of the task's admittance config every env replaces (its protective limit)."""
     from torchrl.envs import ParallelEnv, SerialEnv
 
@@ -358,7 +358,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
              address: str | None = None, split: str = "dev", dp_inference: str | None = None,
              execute_points: int | None = None, blend_points: int = 0, ensemble: float | None = None,
              device: str = "cpu", admittance_overrides: dict | None = None,
-             warm_start: float | None = None, samples_per_chunk: int = 1,
+             warm_start: float | None = None, samples_per_chunk: int = 1, ensemble_taper: bool = False,
              finger_cutoff_hz: float | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
     ``device``: where the policy runs (``"cuda"``: its batched forward passes on the GPU; the physics stays on
@@ -372,7 +372,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     chunk (To <= n <= the export's Ta) before predicting the next; ``blend_points`` / ``ensemble``: ``ChunkPolicy``'s
     cross-fade of the overlap / ACT's temporal ensembling; ``warm_start``: its sampler started from the previous
     chunk noised to that sigma; ``samples_per_chunk``: the mean of that many sampled chunks per observation;
-    ``finger_cutoff_hz``: its low-pass of the executed finger targets (Hz).
+    ``ensemble_taper``: the ensemble's chunks faded in and out (a Hann window); ``finger_cutoff_hz``: its low-pass of the executed finger targets (Hz).
     ``admittance_overrides``: fields of the task's
     admittance config to replace in every env (``{"force_limit_n": None}``: no protective limit); meta.json
     records the config that ran (``admittance``)."""
@@ -398,6 +398,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     chunk_options = {"blend_points": int(blend_points), "ensemble": ensemble}
     if warm_start is not None:   # recorded only where used: earlier cells' meta.json stay what they were
         chunk_options["warm_start"] = float(warm_start)
+    if ensemble_taper:
+        chunk_options["ensemble_taper"] = True
     if samples_per_chunk != 1:
         chunk_options["samples_per_chunk"] = samples_per_chunk
     if finger_cutoff_hz is not None:
