@@ -1,6 +1,6 @@
 """Issue 23: how much force-tracking error a wobbling command makes in contact. Prints JSON.
 
-    python tools/contact_sensitivity.py [--task drawer] [--seeds 0 1 2 3 4] [--hold 3]
+    python tools/contact_sensitivity.py [--task drawer] [--seeds 0 1 2 3 4 | --split dev --trials 20] [--hold 3]
                                         [--finger-rad 0 0.02 0.05 0.1] [--pd-mm 1 2 5]
                                         [--admittance FIELD=VALUE ...] [--out FILE]
 
@@ -92,14 +92,18 @@ def _mean(rows: list[dict]) -> dict:
     for k in COLUMNS:
         v = np.asarray([float(r[k]) for r in rows], np.float64)
         v = v[np.isfinite(v)]
-        out[k] = int(v.sum()) if k == "success" else (round(float(v.mean()), 4) if v.size else None)
+        out[k] = int(v.sum()) if k == "success" else (float(f"{v.mean():.4g}") if v.size else None)
     return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="drawer", choices=list(keys.TASKS))
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="world seeds (default 0-4)")
+    ap.add_argument("--split", choices=["dev", "test"], default=None,
+                    help="instead of --seeds: the world seeds of an `admitdiff eval --split SPLIT --trials N` cell "
+                         "(evaluation seed 0), so the demonstrator is measured on the policy's worlds")
+    ap.add_argument("--trials", type=int, default=20, help="with --split: how many of its worlds (default 20)")
     ap.add_argument("--hold", type=int, default=3, help="points per offset draw (the replanning interval)")
     ap.add_argument("--finger-rad", type=float, nargs="*", default=[0.0, 0.02, 0.05, 0.1])
     ap.add_argument("--pd-mm", type=float, nargs="*", default=[1.0, 2.0, 5.0])
@@ -108,6 +112,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="also write the JSON here")
     a = ap.parse_args(argv)
     admittance = dict(a.admittance) if a.admittance else None
+    if a.split is not None:
+        from admitdiff.evaluation.rollout import evaluation_seeds
+
+        if a.trials < 1:
+            ap.error("--trials must be >= 1")
+        a.seeds = evaluation_seeds(0, a.trials, a.split)
     if a.hold < 1:
         ap.error("--hold must be >= 1")
     if any(not (math.isfinite(x) and x >= 0) for x in a.finger_rad + a.pd_mm):
