@@ -192,12 +192,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     import contextlib
     import json
 
-    from admitdiff.evaluation.rollout import evaluate
+    from admitdiff.evaluation.rollout import evaluate, policy_device
     from admitdiff.evaluation.tracking import log_evaluation
     from admitdiff.keys import task_slug
 
     overrides = _admittance_overrides(args)
     cells = _eval_cells(args)
+    policy_device(args.device, args.backend)   # a bad --device fails before a Ray cluster is started for it
     cluster = contextlib.nullcontext()
     if args.backend == "ray":
         from admitdiff.evaluation.ray_backend import ray_cluster

@@ -386,7 +386,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         raise UserError(f"video: {task} runs without cameras here (robosuite tasks are low-dimensional)")
     admittance = effective_admittance(task, admittance_overrides)
     policy_dir = Path(policy_dir)
-    torch_device = _policy_device(device, backend)
+    torch_device = policy_device(device, backend)
     policy, export_cfg, (env_cams, image_size) = _load_checked(task, policy_dir, video)
     policy = policy.to(torch_device)
     if dp_inference is not None:
@@ -467,7 +467,7 @@ def effective_admittance(task: str, overrides: Mapping[str, Any] | None) -> dict
     return merged
 
 
-def _policy_device(device: str, backend: str) -> torch.device:
+def policy_device(device: str, backend: str) -> torch.device:
     """``--device`` checked: a device torch knows and has here; a GPU only with the local backend. ``"auto"``: the
     GPU when there is one and the backend is local, else the CPU."""
     if device == "auto":
