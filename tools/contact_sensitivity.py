@@ -40,8 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from admitdiff import keys  # noqa: E402
 from admitdiff.cli import admittance_field  # noqa: E402
-from admitdiff.evaluation.metrics import episode_metrics  # noqa: E402
-from admitdiff.evaluation.rollout import moving_mask  # noqa: E402
+from admitdiff.evaluation.rollout import record_metrics  # noqa: E402
 
 CHANNELS = {"fingers": keys.ACTION_FINGERS, "pd_yz": slice(1, 3)}   # the columns of the (28,) point offset
 UNIT = {"fingers": 1.0, "pd_yz": 1e-3}                             # --finger-rad is rad, --pd-mm is mm
@@ -69,21 +68,13 @@ def wobble(channel: str, amplitude: float, hold: int, seed: int, phase: int):
 
 def episode(task: str, seed: int, channel: str, amplitude: float, hold: int, admittance: dict | None = None) -> dict:
     """One demonstration with the wobble -> the metrics row (``COLUMNS``)."""
-    from admitdiff.demos.base import DEMO_POINT, TRACE_LIMITS, demo_class, run_episode
+    from admitdiff.demos.base import demo_class, run_episode
 
     cls = demo_class(task)
     phase = cls.phase_names.index(cls.force_phase)
     rec = run_episode(task, seed, point_hook=wobble(channel, amplitude, hold, seed, phase),
                       admittance_overrides=admittance)
-    s = rec.steps
-    tr = {k: s[k].reshape(-1, 3) for k in (keys.TRACE_FORCE, keys.TRACE_FORCE_DESIRED, keys.TRACE_POS)}
-    obj = s[keys.OBJECT_STATE]
-    m = episode_metrics(success=rec.success, duration_s=len(s[DEMO_POINT]) * keys.POLICY_DT,
-                        force=tr[keys.TRACE_FORCE], force_desired=tr[keys.TRACE_FORCE_DESIRED],
-                        pos=tr[keys.TRACE_POS], dt=keys.PHYSICS_DT,
-                        moving=moving_mask(task, np.concatenate([obj, obj[-1:]])),
-                        force_limited=s[TRACE_LIMITS][:, keys.LIMIT_NAMES.index("force_limited")],
-                        points=s[DEMO_POINT], chunk_len=hold).to_dict()
+    m = record_metrics(rec, task, hold)
     return {k: m[k] for k in COLUMNS}
 
 

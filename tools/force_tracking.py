@@ -42,9 +42,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from admitdiff import keys  # noqa: E402
-from admitdiff.evaluation.metrics import episode_metrics, steady_mask  # noqa: E402
+from admitdiff.evaluation.metrics import steady_mask  # noqa: E402
 from admitdiff.evaluation.rollout import (PROGRESS_EPS, episode_record, moving_mask, progress_index,  # noqa: E402
-                                          set_execute_points)
+                                          record_metrics, set_execute_points)
 
 N_SUB = keys.SUBSTEPS
 DT = keys.PHYSICS_DT
@@ -83,13 +83,7 @@ def demo_episode(task: str, seed: int) -> dict:
 
 
 def demo_metrics(d: dict, task: str, ta: int) -> dict:
-    tr = d["tr"]
-    m = episode_metrics(success=d["success"], duration_s=len(d["points"]) * keys.POLICY_DT,
-                        force=tr[keys.TRACE_FORCE], force_desired=tr[keys.TRACE_FORCE_DESIRED],
-                        pos=tr[keys.TRACE_POS], dt=DT, moving=moving_mask(task, d["object_state"]),
-                        force_limited=d["limits"][:, keys.LIMIT_NAMES.index("force_limited")],
-                        points=d["points"], chunk_len=ta)
-    return m.to_dict()
+    return record_metrics(d["rec"], task, ta)
 
 
 # ---- the policy on the same seeds ------------------------------------------------------------------------

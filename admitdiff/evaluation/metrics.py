@@ -196,7 +196,7 @@ def command_jitter(points, mask=None) -> list[float]:
         raise ValueError(f"points must have shape (T, D), got {p.shape}")
     if len(p) < 3:
         return [math.nan] * p.shape[1]
-    d2 = p[2:] - 2.0 * p[1:-1] + p[:-2]                          # (T - 2, D), centred at j = 1 .. T - 2
+    d2 = np.diff(p, n=2, axis=0)                                 # (T - 2, D), centred at j = 1 .. T - 2
     keep = np.ones(len(d2), bool) if mask is None else np.asarray(mask, bool)[1:-1]
     if not keep.any():
         return [math.nan] * p.shape[1]

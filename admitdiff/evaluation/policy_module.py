@@ -20,8 +20,8 @@ chunks then agree in what that noise level does not reach, instead of being inde
 ``samples_per_chunk = K`` draws K chunks for every observation in the same batched forward pass and executes
 their mean: the sampler's spread for one observation (the drawer's 7-11 mm per point, docs/results.md) shrinks
 by sqrt(K), at K times the network evaluations; the mean of a multimodal distribution can lie between its
-modes, as temporal ensembling's can. ``finger_cutoff_hz = f`` low-passes the executed finger targets (first order, ``geometry_np.lowpass_alpha`` at
-the 10 Hz policy rate) across points and chunks: a wobble of the predicted grasp from chunk to chunk (which the
+modes, as temporal ensembling's can. ``finger_cutoff_hz = f`` low-passes the executed finger targets (first
+order, ``geometry_np.lowpass_alpha`` at the 10 Hz policy rate) across points and chunks: a wobble of the predicted grasp from chunk to chunk (which the
 position-controlled fingers press into the handle, and the wrist sensor reads as force) is damped, while a slow
 closing of the hand passes.
 """

@@ -446,7 +446,7 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
     for r in sorted(runs, key=lambda r: r.root.name):
         s, ex = r.summary(), r.meta.get("execution") or {}
         run = (f"{ex.get('execute_points', r.meta.get('action_horizon', '?'))} / {ex.get('ensemble') or 'off'} / "
-               f"{ex.get('blend_points') or 'off'}{_warm_note(ex)}")
+               f"{ex.get('blend_points') or 'off'}{_execution_note(ex)}")
         outcomes = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items())
         lines.append(f"| {r.root.name} | {METHOD_LABELS.get(r.method, r.method)}{_sampler_note(r.meta)}, "
                      f"{r.meta.get('mode', '?')} | {run} | "
@@ -466,9 +466,10 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
     return "\n".join(md)
 
 
-def _warm_note(execution: dict) -> str:
-    """', warm start sigma' for a cell whose chunks were warm-started (``eval --warm-start``), ', mean of K
-    samples' for ``eval --samples K``, ', tapered' for ``--ensemble-taper``, ', fingers low-passed at f Hz' for ``eval --finger-cutoff``; '' for none."""
+def _execution_note(execution: dict) -> str:
+    """The execution options of a cell beyond points / ensemble / blend, each as ', ...': 'warm start sigma'
+    (``eval --warm-start``), 'tapered' (``--ensemble-taper``), 'mean of K samples' (``--samples K``), 'fingers
+    low-passed at f Hz' (``--finger-cutoff``); '' for none."""
     notes = [f"warm start {execution['warm_start']:g}"] if execution.get("warm_start") is not None else []
     if execution.get("ensemble_taper"):
         notes.append("tapered")

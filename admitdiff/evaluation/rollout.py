@@ -229,6 +229,23 @@ def episode_record(ep: list[TensorDictBase], mode: str, task: str | None = None
     return row, tr, frames
 
 
+def record_metrics(rec, task: str, chunk_len: int) -> dict:
+    """The metrics row of a scripted demonstration (``demos.base.EpisodeRecord`` of ``run_episode``) by the
+    definitions of a policy's :func:`episode_record` (steady motion, force limit, hand-overs every
+    ``chunk_len`` points), so the demonstrator is the reference on the same world seeds."""
+    from admitdiff.demos.base import DEMO_POINT, TRACE_LIMITS
+
+    s = rec.steps
+    tr = {k: s[k].reshape(-1, 3) for k in (keys.TRACE_FORCE, keys.TRACE_FORCE_DESIRED, keys.TRACE_POS)}
+    obj = s[keys.OBJECT_STATE]                                   # before each step; the last after-step repeated
+    return episode_metrics(success=rec.success, duration_s=len(s[DEMO_POINT]) * keys.POLICY_DT,
+                           force=tr[keys.TRACE_FORCE], force_desired=tr[keys.TRACE_FORCE_DESIRED],
+                           pos=tr[keys.TRACE_POS], dt=keys.PHYSICS_DT,
+                           moving=moving_mask(task, np.concatenate([obj, obj[-1:]])),
+                           force_limited=s[TRACE_LIMITS][:, keys.LIMIT_NAMES.index("force_limited")],
+                           points=s[DEMO_POINT], chunk_len=chunk_len).to_dict()
+
+
 def episode_outcome(task: str | None, success: bool, terminated: bool) -> str:
     """How an episode ended (``keys.OUTCOMES``): ``success``; ``time-out`` (it ran to the time limit); else the
     env ended it on the task's own failure (``Task.failure_outcome``: draw's broken tip, insertion's jam;
@@ -372,10 +389,10 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     chunk (To <= n <= the export's Ta) before predicting the next; ``blend_points`` / ``ensemble``: ``ChunkPolicy``'s
     cross-fade of the overlap / ACT's temporal ensembling; ``warm_start``: its sampler started from the previous
     chunk noised to that sigma; ``samples_per_chunk``: the mean of that many sampled chunks per observation;
-    ``ensemble_taper``: the ensemble's chunks faded in and out (a Hann window); ``finger_cutoff_hz``: its low-pass of the executed finger targets (Hz).
-    ``admittance_overrides``: fields of the task's
-    admittance config to replace in every env (``{"force_limit_n": None}``: no protective limit); meta.json
-    records the config that ran (``admittance``)."""
+    ``ensemble_taper``: the ensemble's chunks faded in and out (a Hann window); ``finger_cutoff_hz``: its
+    low-pass of the executed finger targets (Hz). ``admittance_overrides``: fields of the task's admittance
+    config to replace in every env (``{"force_limit_n": None}``: no protective limit); meta.json records the
+    config that ran (``admittance``)."""
     if task not in keys.ALL_TASKS:
         raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
     if trials < 1 or workers < 1:
