@@ -192,11 +192,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     import contextlib
     import json
 
+    from admitdiff.evaluation.policy_module import ChunkOptions
     from admitdiff.evaluation.rollout import evaluate, policy_device
     from admitdiff.evaluation.tracking import log_evaluation
     from admitdiff.keys import task_slug
 
     overrides = _admittance_overrides(args)
+    execution = ChunkOptions(execute_points=args.execute_points, blend_points=args.blend, ensemble=args.ensemble,
+                             ensemble_taper=args.ensemble_taper, warm_start=args.warm_start,
+                             samples_per_chunk=args.samples, finger_cutoff_hz=args.finger_cutoff)
     cells = _eval_cells(args)
     policy_device(args.device, args.backend)   # a bad --device fails before a Ray cluster is started for it
     cluster = contextlib.nullcontext()
@@ -211,11 +215,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             summary = evaluate(task, policy, mode=mode, trials=args.trials, workers=args.workers, video=args.video,
                                out=out, seed=args.seed, max_seconds=args.seconds, backend=args.backend,
                                address=args.address, split=args.split, num_steps=args.num_steps,
-                               dp_inference=args.dp_inference, execute_points=args.execute_points,
-                               blend_points=args.blend, ensemble=args.ensemble, device=args.device,
-                               admittance_overrides=overrides, warm_start=args.warm_start,
-                               samples_per_chunk=args.samples, ensemble_taper=args.ensemble_taper,
-                               finger_cutoff_hz=args.finger_cutoff)
+                               dp_inference=args.dp_inference, execution=execution, device=args.device,
+                               admittance_overrides=overrides)
             out = out or Path("results") / f"{task_slug(summary['task'])}_{summary['method']}"
             tracked = log_evaluation([out], backend=args.log, save_dir=out / "tracking", name=out.name)
             print(json.dumps(summary, indent=2))

@@ -268,7 +268,7 @@ def wrap_pi(angle_rad: float) -> float:
 
 # ---- filters ----------------------------------------------------------------------------------------------
 
-def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
+def lowpass_alpha(cutoff_hz: float, dt_s: float, zoh: bool = False) -> float:
     """Factor ``a`` of the first-order low-pass ``y += a (x - y)`` sampled every ``dt_s`` s, cut-off ``cutoff_hz`` Hz.
 
     ``a = dt / (tau + dt)`` with the RC time constant ``tau = 1 / (2 pi f_c)``, i.e. ``2 pi f dt / (1 + 2 pi f dt)``:
@@ -277,12 +277,14 @@ def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
     (17.8 Hz for a nominal 20 Hz at 500 Hz; 9.4 Hz for 10 Hz). The exact form is truer to ``cutoff_hz``, but
     this form is kept because the F/T filter, the task predicates and the recorded force labels have always
     used it (changing it moves every demonstration); the cut-offs in the configs are tuned with it.
+    ``zoh=True`` gives the exact form, for filters new enough to choose (the admittance's velocity feed-forward,
+    updated every 0.1 s, where the two differ most: 0.47 against 0.39 at 1 Hz).
     """
     for name, value in (("cutoff_hz", cutoff_hz), ("dt_s", dt_s)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     tau_s = 1.0 / (2.0 * math.pi * cutoff_hz)
-    return dt_s / (tau_s + dt_s)
+    return -math.expm1(-dt_s / tau_s) if zoh else dt_s / (tau_s + dt_s)
 
 
 @register_jitable

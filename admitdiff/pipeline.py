@@ -425,10 +425,11 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
 def _evaluate_cell(task: str, method: str, export: Path, preset: Preset, out: Path, quiet: bool, backend: str,
                    address: str | None, split: str) -> None:
     """Evaluate one cell the study's way: the preset's trials and execution for every method, DP's sampler."""
+    from admitdiff.evaluation.policy_module import ChunkOptions
     from admitdiff.evaluation.rollout import evaluate
 
     options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if method == "dp" else {}
-    options.update(execute_points=preset.execute_points, ensemble=preset.ensemble)   # every method alike
+    options.update(execution=ChunkOptions(execute_points=preset.execute_points, ensemble=preset.ensemble))  # every method alike
     # DP's own count batches its forward passes over local envs (a Ray worker runs its own policy copy)
     dp_own = method == "dp" and backend == "local" and preset.dp_workers
     workers = preset.dp_workers if dp_own else preset.workers

@@ -103,6 +103,13 @@ def test_chatter_power_only_counts_contact_runs():
     f[~c, 1] = 0.5 * np.sin(2 * np.pi * 30.0 * t[~c])           # under 1 N: free space, not chatter
     assert chatter_power(f, DT) == pytest.approx(4.5, rel=0.03)
     assert math.isnan(chatter_power(np.zeros((500, 3)), DT))
+    # per axis: the 20 Hz chatter is all on x; a 40 Hz 1 N ripple on z in the same contact adds 0.5 N^2 there
+    from admitdiff.evaluation.metrics import chatter_axes
+
+    f[c, 2] = 1.0 * np.sin(2 * np.pi * 40.0 * t[c])
+    cx, cy, cz = chatter_axes(f, DT)
+    assert cx == pytest.approx(4.5, rel=0.03) and cz == pytest.approx(0.5, rel=0.03) and cy < 1e-3
+    assert cx + cy + cz == pytest.approx(chatter_power(f, DT), rel=1e-9)
     m = np.zeros(100, bool)
     m[10:20] = m[22:40] = m[60:62] = True
     assert runs(m) == [(10, 20), (22, 40), (60, 62)]

@@ -89,6 +89,13 @@ def test_steady_axes_table_from_hand_numbers(tmp_path):
     cells = cells_table(*find_runs([res])).split("The steady pull per world axis")[1]
     assert "| finger step hand-over / inside (rad) | p_d jitter x / y / z (mm) |" in cells
     assert "| +0.10 / +0.00 / -1.50 | 0.200 / 0.010 | 4.00 / 2.00 / 0.50 |" in cells
+    # and the chatter per axis (N^2): z 0.1 and 0.3 -> 0.20
+    for r, cz in zip(rows, (0.1, 0.3)):
+        r.update(chatter_x_n2=0.05, chatter_y_n2=0.01, chatter_z_n2=cz)
+    write_episodes_csv(res / "drawer_admitdiff" / "episodes.csv", rows)
+    cells = cells_table(*find_runs([res])).split("The steady pull per world axis")[1]
+    assert "| p_d jitter x / y / z (mm) | chatter x / y / z (N^2) |" in cells
+    assert "| 4.00 / 2.00 / 0.50 | 0.05 / 0.01 / 0.20 |" in cells
 
 
 def test_report_reads_results_written_before_the_tracking_columns(tmp_path):
@@ -208,3 +215,22 @@ def test_two_runs_of_one_cell_are_named_and_the_table_uses_the_last(tmp_path):
     assert "door/admitdiff" in line and str(a / "door_admitdiff") in line
     assert line.endswith(f"the tables use the last, `{b / 'door_admitdiff_teacher2000'}`")
     assert "## Missing or partial results" in text
+
+
+def test_cells_table_notes_each_execution_option(tmp_path):
+    """The execution column names every option a cell ran with, from its meta.json (execution and admittance)."""
+    from admitdiff.evaluation.report import cells_table, find_runs
+
+    res = tmp_path / "results"
+    _run(res / "a_plain", "drawer", "admitdiff", 2, 2, 4.0)
+    _run(res / "b_options", "drawer", "admitdiff", 2, 2, 4.0)
+    atomic_write_json(res / "b_options" / "meta.json", {
+        "task": "drawer", "method": "admitdiff", "trials": 2, "mode": "admittance",
+        "execution": {"execute_points": 3, "ensemble": 0.01, "blend_points": 0, "ensemble_taper": True,
+                      "samples_per_chunk": 64},
+        "admittance": {"mass": 6.0, "damping": [550, 100, 100], "feedforward_cutoff_hz": 0.5}})
+    table = cells_table(*find_runs([res])).split("The steady pull")[0]
+    row = next(line for line in table.splitlines() if line.startswith("| b_options |"))
+    assert "| 3 / 0.01 / off, tapered, mean of 64 samples, v_d low-passed at 0.5 Hz |" in row
+    plain = next(line for line in table.splitlines() if line.startswith("| a_plain |"))
+    assert "low-passed" not in plain and "tapered" not in plain

@@ -25,6 +25,7 @@ which is the slowest case.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
@@ -53,12 +54,12 @@ def _untrained_student(task: str, root: Path) -> Path:
 
 
 def _cell(task: str, policy: Path, trials: int, workers: int, out: Path, backend: str = "local",
-          mode: str = "admittance", seconds: float | None = None, execution: dict | None = None) -> dict:
+          mode: str = "admittance", seconds: float | None = None, execution=None) -> dict:
     from admitdiff.evaluation.rollout import evaluate
 
     t0 = time.perf_counter()
     s = evaluate(task, policy, mode=mode, trials=trials, workers=workers, out=out, progress=False,
-                 backend=backend, max_seconds=seconds, **(execution or {}))
+                 backend=backend, max_seconds=seconds, execution=execution)
     wall = time.perf_counter() - t0
     return {"backend": backend, "workers": workers, "wall_s": round(wall, 1),
             "episodes_per_min": round(60 * trials / wall, 2), "mean_episode_s_sim": round(s["duration_s"], 2),
@@ -86,14 +87,14 @@ def _outcomes(out: Path) -> list[tuple[int, str]]:
 
 
 def _worker_comparison(task: str, policy: Path, trials: int, counts: list[int], root: Path, mode: str,
-                       seconds: float | None, execution: dict) -> dict:
+                       seconds: float | None, execution) -> dict:
     cells = [_cell(task, policy, trials, w, root / f"w{w}", mode=mode, seconds=seconds, execution=execution)
              for w in counts]
     first = _outcomes(root / f"w{counts[0]}")
     for c, w in zip(cells, counts):
         c["episodes_per_min_vs_first"] = round(c["episodes_per_min"] / cells[0]["episodes_per_min"], 3)
         c["outcomes_equal_first"] = _outcomes(root / f"w{w}") == first
-    return {"task": task, "trials": trials, "mode": mode, "execution": execution, "cells": cells}
+    return {"task": task, "trials": trials, "mode": mode, "execution": dataclasses.asdict(execution), "cells": cells}
 
 
 def main() -> None:
@@ -110,7 +111,9 @@ def main() -> None:
                     help="ray: compare Ray's workers with the local path in one run")
     args = ap.parse_args()
     counts = [int(w) for w in args.workers.split(",")]
-    execution = {"execute_points": args.execute_points, "ensemble": args.ensemble}
+    from admitdiff.evaluation.policy_module import ChunkOptions
+
+    execution = ChunkOptions(execute_points=args.execute_points, ensemble=args.ensemble)
     with tempfile.TemporaryDirectory() as d:
         policy = Path(args.policy) if args.policy else _untrained_student(args.task, Path(d))
         if len(counts) > 1:

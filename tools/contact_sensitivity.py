@@ -46,7 +46,8 @@ CHANNELS = {"fingers": keys.ACTION_FINGERS, "pd_yz": slice(1, 3)}   # the column
 UNIT = {"fingers": 1.0, "pd_yz": 1e-3}                             # --finger-rad is rad, --pd-mm is mm
 TAG = {"fingers": 1, "pd_yz": 2}                                     # separate random streams per channel
 COLUMNS = ("success", "steady_rmse_n", "steady_rmse_x_n", "steady_rmse_y_n", "steady_rmse_z_n", "chatter_n2",
-           "handover_finger_rad", "handover_pd_m", "pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m")
+           "handover_finger_rad", "handover_pd_m", "pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m",
+           "chatter_x_n2", "chatter_y_n2", "chatter_z_n2")
 
 
 def wobble(channel: str, amplitude: float, hold: int, seed: int, phase: int):

@@ -60,11 +60,12 @@ from typing import Callable, Mapping, NamedTuple, Optional, Sequence
 import torch
 from torch import Tensor
 
+from admitdiff.geometry_np import lowpass_alpha
 from admitdiff.keys import PHYSICS_DT
 
 __all__ = [
     "AdmittanceConfig", "admittance_step", "rollout", "damping_ratio", "critical_damping", "INFO_KEYS",
-    "StepCoefficients", "step_coefficients", "NonFiniteError",
+    "StepCoefficients", "step_coefficients", "NonFiniteError", "feedforward_weight",
 ]
 
 INFO_KEYS = ("deviation_clamped", "speed_clamped", "force_limited")
@@ -92,7 +93,15 @@ class AdmittanceConfig:
     """Gains and limits of eq. 7. Per-axis (x, y, z) world-frame gains; a scalar means the same on all axes.
 
     mass kg (> 0), damping N s/m (>= 0), stiffness N/m (>= 0), dt s (> 0);
-    max_deviation_m m, max_speed_m_s m/s, force_limit_n N (> 0 or None = off).
+    max_deviation_m m, max_speed_m_s m/s, force_limit_n N (> 0 or None = off);
+    feedforward_cutoff_hz Hz (> 0, or None: the paper's exact p_dot_d): the executor passes the desired
+    velocity of eq. 7 through a first-order low-pass of this cut-off, once per policy step
+    (:func:`feedforward_weight`). Why: against a stiff contact the commanded point cannot move, so the force
+    follows ``B_d p_dot_d + K_d p_d`` of the command; at the chunk rate (2-6 Hz) the damper's term is 10-20x the
+    spring's at K_d = 100 N/m, and a policy's millimetre wobble of p_d becomes newtons (docs/results.md,
+    issue 23). A constant velocity passes unchanged (no steady lag); a change of velocity is followed with the
+    filter's time constant ``1 / (2 pi f_c)``, the spring correcting the position meanwhile. The law itself
+    (this module and its compiled twin) is unchanged: the filter shapes the input ``v_d``.
     """
 
     mass: GainLike
@@ -102,6 +111,7 @@ class AdmittanceConfig:
     max_deviation_m: float | None = 0.05
     max_speed_m_s: float | None = 0.5
     force_limit_n: float | None = 60.0
+    feedforward_cutoff_hz: float | None = None
 
     def __post_init__(self) -> None:
         self.mass = _axis3(self.mass, "mass")
@@ -115,7 +125,7 @@ class AdmittanceConfig:
         if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"AdmittanceConfig.dt must be > 0 s, got {self.dt!r}")
         self.dt = float(self.dt)
-        for name in ("max_deviation_m", "max_speed_m_s", "force_limit_n"):
+        for name in ("max_deviation_m", "max_speed_m_s", "force_limit_n", "feedforward_cutoff_hz"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"AdmittanceConfig.{name} must be > 0 or None (off), got {v!r}")
@@ -147,6 +157,14 @@ class AdmittanceConfig:
     def to_dict(self) -> dict[str, object]:
         """Plain, YAML-serialisable mapping (tuples -> lists)."""
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+
+def feedforward_weight(cutoff_hz: float | None, step_s: float) -> float:
+    """Weight ``alpha`` of a new segment slope in the low-passed desired velocity, updated once per segment of
+    ``step_s`` seconds: ``v_ff <- v_ff + alpha (slope - v_ff)``. The step-invariant (zero-order-hold)
+    discretisation of ``tau v_ff' = slope - v_ff``, ``tau = 1 / (2 pi f_c)``: ``alpha = 1 - exp(-2 pi f_c step_s)``.
+    None: 1.0 (the slope itself, eq. 7's exact p_dot_d)."""
+    return 1.0 if cutoff_hz is None else lowpass_alpha(float(cutoff_hz), float(step_s), zoh=True)
 
 
 def critical_damping(mass: Tensor | float, stiffness: Tensor | float) -> Tensor:

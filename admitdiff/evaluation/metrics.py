@@ -148,6 +148,14 @@ def chatter_power(force, dt: float, mask=None, cutoff_hz: float = CHATTER_CUTOFF
     return float(np.average(powers, weights=lengths))
 
 
+def chatter_axes(force, dt: float, mask=None, **kw) -> tuple[float, float, float]:
+    """:func:`chatter_power` of each world axis alone (N^2, x, y, z) on the same runs; they sum to the total
+    (the power of a (T, 3) signal is the sum of its columns')."""
+    f = _as_traj(force, "force")
+    m = contact_mask(f, kw.get("threshold_n", CONTACT_THRESHOLD_N)) if mask is None else mask
+    return tuple(chatter_power(f * (np.arange(3) == i), dt, m, **kw) for i in range(3))  # type: ignore[return-value]
+
+
 def limit_hits(trace_limits, names) -> dict[str, int]:
     """Substeps each safety limit acted over an episode: ``trace_limits`` (..., len(names)) int counts."""
     a = np.asarray(trace_limits).reshape(-1, len(names))
@@ -251,6 +259,9 @@ class EpisodeMetrics:
     pd_jitter_x_m: float = math.nan       # RMS second difference of the executed p_d per world axis in contact, m
     pd_jitter_y_m: float = math.nan       # (command_jitter: 0 for a constant-velocity command)
     pd_jitter_z_m: float = math.nan
+    chatter_x_n2: float = math.nan        # chatter per world axis (chatter_axes), N^2; they sum to chatter_n2
+    chatter_y_n2: float = math.nan
+    chatter_z_n2: float = math.nan
     steady_rmse_x_n: float = math.nan     # steady-pull RMSE of F_d − F per world axis, N (admittance mode)
     steady_rmse_y_n: float = math.nan
     steady_rmse_z_n: float = math.nan
@@ -277,9 +288,12 @@ def episode_metrics(*, success: bool, duration_s: float, force, force_desired, p
         rmse = tracking_rmse(force, force_desired, contact)["rmse_n"]
         steady = tracking_rmse(force, force_desired, smask)
     lat = np.asarray(latencies_s, dtype=np.float64)
+    axes = chatter_axes(force, dt, contact)
     extra = {f"steady_{k}": v for k, v in steady.items()}
     extra.update({"steady_fraction": float(smask.mean()) if len(smask) else math.nan,
-             "chatter_n2": chatter_power(force, dt, contact),
+             # the total is the sum of the axes' powers (chatter_axes): one Welch pass per axis, not four
+             "chatter_n2": float(sum(axes)),
+             **dict(zip(("chatter_x_n2", "chatter_y_n2", "chatter_z_n2"), axes)),
              "force_limit_hits": float(np.sum(force_limited)) if force_limited is not None else math.nan})
     if points is not None and chunk_len:
         pts = np.asarray(points, dtype=np.float64)

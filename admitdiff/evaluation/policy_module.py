@@ -29,6 +29,7 @@ closing of the hand passes.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
@@ -41,6 +42,43 @@ from admitdiff.models import rng
 from admitdiff.models.policy import check_warm_start
 
 LATENCY = "policy_latency_s"   # (1,) s, wall time of the forward pass that predicted this chunk (whole batch)
+
+
+@dataclass(frozen=True)
+class ChunkOptions:
+    """How an evaluation executes a policy's chunks: issue 23's options, each off by default (the paper's
+    execution). One value, from the CLI (``admitdiff eval``) or a study's preset to :func:`evaluate` and every
+    worker's :class:`ChunkPolicy`.
+
+    Args:
+        execute_points: points of every chunk executed before the next prediction (To <= n <= the export's Ta,
+            ``rollout.set_execute_points``); None: the export's Ta.
+        blend_points, ensemble, ensemble_taper, warm_start, samples_per_chunk, finger_cutoff_hz: the
+            :class:`ChunkPolicy` keyword arguments of those names (their meaning and defaults there).
+    """
+
+    execute_points: int | None = None
+    blend_points: int = 0
+    ensemble: float | None = None
+    ensemble_taper: bool = False
+    warm_start: float | None = None
+    samples_per_chunk: int = 1
+    finger_cutoff_hz: float | None = None
+
+    def module_kwargs(self) -> dict:
+        """:class:`ChunkPolicy`'s keyword arguments, as meta.json's ``execution`` records them: ``blend_points``
+        and ``ensemble`` always, each other option only where it is set (earlier cells' meta.json did not have
+        them, and the report reads an absent one as off)."""
+        kw: dict = {"blend_points": int(self.blend_points), "ensemble": self.ensemble}
+        if self.warm_start is not None:
+            kw["warm_start"] = float(self.warm_start)
+        if self.ensemble_taper:
+            kw["ensemble_taper"] = True
+        if self.samples_per_chunk != 1:
+            kw["samples_per_chunk"] = self.samples_per_chunk
+        if self.finger_cutoff_hz is not None:
+            kw["finger_cutoff_hz"] = float(self.finger_cutoff_hz)
+        return kw
 
 
 class ChunkPolicy(TensorDictModuleBase):

@@ -184,9 +184,11 @@ def steady_axes_table(cells) -> str:
 
 
 # optional columns of the per-axis table, shown where any row records them (issue 23, session 18): the finger
-# targets' steps at hand-overs / inside chunks (rad) and the executed p_d's jitter per world axis (mm)
+# targets' steps at hand-overs / inside chunks (rad), the executed p_d's jitter per world axis (mm) and the
+# chatter per world axis (N^2, all contact as chatter_n2, not only the steady pull)
 _AXES_EXTRA = ((("handover_finger_rad", "inside_finger_rad"), "finger step hand-over / inside (rad)", ".3f", 1.0),
-               (("pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m"), "p_d jitter x / y / z (mm)", ".2f", 1e3))
+               (("pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m"), "p_d jitter x / y / z (mm)", ".2f", 1e3),
+               (("chatter_x_n2", "chatter_y_n2", "chatter_z_n2"), "chatter x / y / z (N^2)", ".2f", 1.0))
 
 
 def _axes_table(head: str, rows: list[tuple[str, dict]]) -> str:
@@ -446,7 +448,7 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
     for r in sorted(runs, key=lambda r: r.root.name):
         s, ex = r.summary(), r.meta.get("execution") or {}
         run = (f"{ex.get('execute_points', r.meta.get('action_horizon', '?'))} / {ex.get('ensemble') or 'off'} / "
-               f"{ex.get('blend_points') or 'off'}{_execution_note(ex)}")
+               f"{ex.get('blend_points') or 'off'}{_execution_note(ex, r.meta.get('admittance'))}")
         outcomes = ", ".join(f"{k} {v}" for k, v in s["outcomes"].items())
         lines.append(f"| {r.root.name} | {METHOD_LABELS.get(r.method, r.method)}{_sampler_note(r.meta)}, "
                      f"{r.meta.get('mode', '?')} | {run} | "
@@ -466,10 +468,11 @@ def cells_table(runs: list[RunResults], problems: list[str]) -> str:
     return "\n".join(md)
 
 
-def _execution_note(execution: dict) -> str:
+def _execution_note(execution: dict, admittance: dict | None = None) -> str:
     """The execution options of a cell beyond points / ensemble / blend, each as ', ...': 'warm start sigma'
     (``eval --warm-start``), 'tapered' (``--ensemble-taper``), 'mean of K samples' (``--samples K``), 'fingers
-    low-passed at f Hz' (``--finger-cutoff``); '' for none."""
+    low-passed at f Hz' (``--finger-cutoff``), 'v_d low-passed at f Hz' (the admittance's
+    ``feedforward_cutoff_hz``, meta.json's ``admittance``); '' for none."""
     notes = [f"warm start {execution['warm_start']:g}"] if execution.get("warm_start") is not None else []
     if execution.get("ensemble_taper"):
         notes.append("tapered")
@@ -477,6 +480,8 @@ def _execution_note(execution: dict) -> str:
         notes.append(f"mean of {execution['samples_per_chunk']} samples")
     if execution.get("finger_cutoff_hz") is not None:
         notes.append(f"fingers low-passed at {execution['finger_cutoff_hz']:g} Hz")
+    if (admittance or {}).get("feedforward_cutoff_hz") is not None:
+        notes.append(f"v_d low-passed at {admittance['feedforward_cutoff_hz']:g} Hz")
     return "".join(f", {n}" for n in notes)
 
 

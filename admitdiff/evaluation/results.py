@@ -39,7 +39,9 @@ TRACKING_FIELDS = TRACKING_FIELDS + AXIS_FIELDS
 FINGER_FIELDS = ("handover_finger_rad", "inside_finger_rad")
 # the executed p_d's point-to-point wobble in contact per world axis (metrics.command_jitter, m); NaN before it
 JITTER_FIELDS = ("pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m")
-TRACKING_FIELDS = TRACKING_FIELDS + FINGER_FIELDS + JITTER_FIELDS
+# the chatter per world axis (metrics.chatter_axes, N^2; they sum to chatter_n2); NaN before it
+CHATTER_FIELDS = ("chatter_x_n2", "chatter_y_n2", "chatter_z_n2")
+TRACKING_FIELDS = TRACKING_FIELDS + FINGER_FIELDS + JITTER_FIELDS + CHATTER_FIELDS
 # the task's progress coordinate at the episode's end (rollout.task_progress: drawer opening m, door hinge rad,
 # insertion depth m, robosuite:door hinge rad, robosuite:wipe fraction of the markers wiped); NaN where none
 PROGRESS_FIELDS = ("task_progress",)

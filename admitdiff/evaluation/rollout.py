@@ -37,7 +37,7 @@ from admitdiff.errors import UserError
 from admitdiff.envs.base import EPISODE_SEED, EPISODE_SEED_MIN, TRACE_KEYS
 from admitdiff.envs.transforms import CHUNK_VALID, TRACE_VALID
 from admitdiff.evaluation.metrics import episode_metrics
-from admitdiff.evaluation.policy_module import LATENCY, ChunkPolicy
+from admitdiff.evaluation.policy_module import LATENCY, ChunkOptions, ChunkPolicy
 from admitdiff.evaluation.results import atomic_write_json, summarize, write_episodes_csv, write_traces
 
 
@@ -373,10 +373,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
              video: bool = False, out: str | Path | None = None, seed: int = 0, progress: bool = True,
              num_steps: int | None = None, max_seconds: float | None = None, backend: str = "local",
              address: str | None = None, split: str = "dev", dp_inference: str | None = None,
-             execute_points: int | None = None, blend_points: int = 0, ensemble: float | None = None,
-             device: str = "cpu", admittance_overrides: dict | None = None,
-             warm_start: float | None = None, samples_per_chunk: int = 1, ensemble_taper: bool = False,
-             finger_cutoff_hz: float | None = None) -> dict:
+             execution: ChunkOptions | None = None, device: str = "cpu",
+             admittance_overrides: dict | None = None) -> dict:
     """Evaluate an exported policy; returns the summary dict and writes the results folder.
     ``device``: where the policy runs (``"cuda"``: its batched forward passes on the GPU; the physics stays on
     the CPU workers; the sampler noise is drawn on the CPU either way, so both give the same episodes up to
@@ -384,13 +382,9 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     ``max_seconds``: the episodes' time limit (s; default the task's ``episode_seconds``). ``backend``,
     ``address``: see :func:`run_episodes`; ``split``: the evaluation seeds' set (:func:`evaluation_seeds`).
     ``num_steps`` / ``dp_inference``: sample a DDPM policy (DP) with that many steps / ``"ancestral"`` or
-    ``"ddim"`` instead of its export's setting (the same network, another sampler). Execution options of issue
-    23 (off by default, the paper's execution): ``execute_points`` executes only the first n points of every
-    chunk (To <= n <= the export's Ta) before predicting the next; ``blend_points`` / ``ensemble``: ``ChunkPolicy``'s
-    cross-fade of the overlap / ACT's temporal ensembling; ``warm_start``: its sampler started from the previous
-    chunk noised to that sigma; ``samples_per_chunk``: the mean of that many sampled chunks per observation;
-    ``ensemble_taper``: the ensemble's chunks faded in and out (a Hann window); ``finger_cutoff_hz``: its
-    low-pass of the executed finger targets (Hz). ``admittance_overrides``: fields of the task's admittance
+    ``"ddim"`` instead of its export's setting (the same network, another sampler). ``execution``: how chunks
+    are executed (:class:`~admitdiff.evaluation.policy_module.ChunkOptions`, issue 23's options; None: the
+    paper's execution, every option off); meta.json records them (``execution``). ``admittance_overrides``: fields of the task's admittance
     config to replace in every env (``{"force_limit_n": None}``: no protective limit); meta.json records the
     config that ran (``admittance``)."""
     if task not in keys.ALL_TASKS:
@@ -410,17 +404,10 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         if policy.config.sampler != "ddpm":
             raise UserError(f"--dp-inference: {policy_dir} samples with {policy.config.sampler!r}, not DDPM")
         policy.config.ddpm = dataclasses.replace(policy.config.ddpm, inference=dp_inference)
-    if execute_points is not None:
-        set_execute_points(policy, execute_points, str(policy_dir))
-    chunk_options = {"blend_points": int(blend_points), "ensemble": ensemble}
-    if warm_start is not None:   # recorded only where used: earlier cells' meta.json stay what they were
-        chunk_options["warm_start"] = float(warm_start)
-    if ensemble_taper:
-        chunk_options["ensemble_taper"] = True
-    if samples_per_chunk != 1:
-        chunk_options["samples_per_chunk"] = samples_per_chunk
-    if finger_cutoff_hz is not None:
-        chunk_options["finger_cutoff_hz"] = float(finger_cutoff_hz)
+    execution = execution or ChunkOptions()
+    if execution.execute_points is not None:
+        set_execute_points(policy, execution.execute_points, str(policy_dir))
+    chunk_options = execution.module_kwargs()
     try:
         ChunkPolicy(policy=policy, **chunk_options)
     except ValueError as e:

@@ -28,7 +28,7 @@ import numpy as np
 
 from admitdiff import keys
 from admitdiff.control import admittance_numba as anb
-from admitdiff.control.admittance import AdmittanceConfig
+from admitdiff.control.admittance import AdmittanceConfig, feedforward_weight
 from admitdiff.sim.contract import FLAG_NAMES, ExecutionSim, Segment
 
 MODES = ("admittance", "position")
@@ -52,7 +52,8 @@ class StepTrace:
 
 class Executor:
     """Executes chunk points on an ``ExecutionSim`` (``TaskSim``, ``RobotSim``, robosuite's) with one
-    admittance law (its state: ``point_m`` (3,) m and ``velocity_m_s`` (3,) m/s, world frame)."""
+    admittance law (its state: ``point_m`` (3,) m and ``velocity_m_s`` (3,) m/s, world frame; with
+    ``feedforward_cutoff_hz`` also the low-passed desired velocity ``feedforward_m_s`` (3,) m/s)."""
 
     def __init__(self, sim: ExecutionSim, admittance: AdmittanceConfig, mode: str = "admittance",
                  substeps: int = keys.SUBSTEPS):
@@ -67,7 +68,9 @@ class Executor:
         a = admittance
         self._law = anb.pack_law(a.mass, a.damping, a.stiffness, a.dt, a.max_deviation_m, a.max_speed_m_s,
                                  a.force_limit_n)
-        self.point_m, self.velocity_m_s = np.zeros(3), np.zeros(3)
+        # the desired velocity's low-pass (AdmittanceConfig.feedforward_cutoff_hz), one update per policy step
+        self._ff_weight = feedforward_weight(a.feedforward_cutoff_hz, self._t_end)
+        self.point_m, self.velocity_m_s, self.feedforward_m_s = np.zeros(3), np.zeros(3), np.zeros(3)
         self.reset()
 
     def reset(self) -> None:
@@ -75,6 +78,7 @@ class Executor:
         self.last_point = self.current_point()
         self.point_m[:] = self.sim.robot.ee_pos()
         self.velocity_m_s[:] = 0.0
+        self.feedforward_m_s[:] = 0.0  # the robot starts at rest
 
     def current_point(self) -> np.ndarray:
         """(28,) the action that would hold the robot where it is (measured pose, finger positions, F)."""
@@ -108,6 +112,9 @@ class Executor:
             raise ValueError(f"action point contains NaN/inf (first at index {int(np.argmin(np.isfinite(point)))})")
         p_d, v_d, quats, fingers, f_d = self._desired(point)
         admit = self.mode == "admittance"
+        if admit and self._ff_weight != 1.0:  # AdmittanceConfig.feedforward_cutoff_hz: low-passed p_dot_d
+            self.feedforward_m_s += self._ff_weight * (v_d - self.feedforward_m_s)
+            v_d = self.feedforward_m_s.copy()
         seg = Segment(p_d, v_d, quats, fingers, f_d, self._law, self.config.dt, admit)
         # the contract's one call per step; in position mode (p, v) is the commanded point, p_d itself
         # wherever no safety limit acts (control.admittance_numba.position_step)
