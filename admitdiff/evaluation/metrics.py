@@ -117,10 +117,11 @@ def runs(mask, min_len: int = 1, max_gap: int = 0) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(starts, stops) if b - a >= min_len]
 
 
-def high_frequency_power(x, dt: float, cutoff_hz: float = CHATTER_CUTOFF_HZ,
-                         window_s: float = CHATTER_WINDOW_S) -> float:
-    """Power (unit^2) of a (T, 3) or (T,) signal above ``cutoff_hz``: Welch PSD (Hann, linear detrend, half
-    overlap), integrated over the bins above the cut-off, summed over columns. NaN if shorter than a window."""
+def band_power(x, dt: float, low_hz: float, high_hz: float = math.inf,
+               window_s: float = CHATTER_WINDOW_S) -> float:
+    """Power (unit^2) of a (T, 3) or (T,) signal in the band ``low_hz`` < f <= ``high_hz``: Welch PSD (Hann,
+    linear detrend, half overlap), integrated over the bins in the band, summed over columns. A sinusoid of
+    amplitude A inside the band contributes A^2 / 2. NaN if shorter than a window."""
     from scipy.signal import welch
 
     a = np.asarray(x, dtype=np.float64)
@@ -129,7 +130,33 @@ def high_frequency_power(x, dt: float, cutoff_hz: float = CHATTER_CUTOFF_HZ,
     if len(a) < n:
         return math.nan
     f, p = welch(a, fs=1.0 / dt, window="hann", nperseg=n, detrend="linear", axis=0, scaling="density")
-    return float(p[f > cutoff_hz].sum() * (f[1] - f[0]))
+    return float(p[(f > low_hz) & (f <= high_hz)].sum() * (f[1] - f[0]))
+
+
+def high_frequency_power(x, dt: float, cutoff_hz: float = CHATTER_CUTOFF_HZ,
+                         window_s: float = CHATTER_WINDOW_S) -> float:
+    """Power (unit^2) of a (T, 3) or (T,) signal above ``cutoff_hz`` (:func:`band_power` up to Nyquist)."""
+    return band_power(x, dt, cutoff_hz, math.inf, window_s)
+
+
+def run_band_powers(x, dt: float, mask, edges_hz, window_s: float = CHATTER_WINDOW_S,
+                    max_gap_s: float = CONTACT_GAP_S) -> list[float] | None:
+    """Per-column power (unit^2) in each band ``edges_hz[i] < f <= edges_hz[i+1]`` of a (T, C) signal on the runs
+    of ``mask`` at least a Welch window long (the runs :func:`chatter_power` uses), averaged weighted by run
+    length: a (bands, C) nested list, or None if no run is long enough. Chatter is the sum over the bands above
+    ``CHATTER_CUTOFF_HZ`` and the columns of the measured force's table."""
+    a = np.asarray(x, dtype=np.float64)
+    a = a[:, None] if a.ndim == 1 else a
+    segs = runs(np.asarray(mask, bool), min_len=int(round(window_s / dt)), max_gap=int(round(max_gap_s / dt)))
+    if not segs:
+        return None
+    lengths = np.array([b - s for s, b in segs], dtype=np.float64)
+    out = np.zeros((len(edges_hz) - 1, a.shape[1]))
+    for i, (lo, hi) in enumerate(zip(edges_hz[:-1], edges_hz[1:])):
+        for c in range(a.shape[1]):
+            p = [band_power(a[s:b, c], dt, lo, hi, window_s) for s, b in segs]
+            out[i, c] = np.average(p, weights=lengths)
+    return out.tolist()
 
 
 def chatter_power(force, dt: float, mask=None, cutoff_hz: float = CHATTER_CUTOFF_HZ,
