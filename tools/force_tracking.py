@@ -15,6 +15,8 @@ world seeds (a demonstration seed replayed in the evaluation env with ``seed_nex
   (mm): the demonstrator's commanded p_d against its reached pose at the same cadence;
 - ``vs_demo``: over the steady pull, each policy step against the demonstration step of the same seed with
   the nearest task progress (drawer opening): mean |difference| per axis of p_d (mm), F_d (N), reached pose (mm);
+  and, signed (policy - demonstrator), the reached pose's mean offset (mm) and the finger targets' (rad, per
+  joint and per finger): where the policy holds the bar;
 - ``alignment``: the demonstrations' label is the observation after its step (pose, wrench: max differences),
   the policy's window ends at the pose the chunk starts from, and the share of the wrench components the
   policy saw in contact that fall outside the normalizer's clip (``force_obs_clip``);
@@ -148,10 +150,18 @@ def versus_demo(pol: dict, demo: dict, task: str) -> dict:
         return {"n": 0}
     near = ds[np.abs(demo["progress"][ds][None, :] - pol["progress"][ps][:, None]).argmin(axis=1)]
     diff = lambda a, b: np.abs(a[ps] - b[near]).mean(0)  # noqa: E731
+    signed = lambda a, b: (a[ps] - b[near]).mean(0)  # noqa: E731
+    fingers = signed(pol["points"][:, keys.ACTION_FINGERS], demo["points"][:, keys.ACTION_FINGERS])   # (16,) rad
     return {"n": int(len(ps)),
             "pd_mm": diff(pol["points"][:, keys.ACTION_POS], demo["points"][:, keys.ACTION_POS]) * 1e3,
             "fd_n": diff(pol["points"][:, keys.ACTION_FORCE], demo["points"][:, keys.ACTION_FORCE]),
             "reached_mm": diff(pol["after_pos"], demo["after_pos"]) * 1e3,
+            # where the policy holds the bar: the reached pose's mean offset from the demonstrator's (world, mm)
+            # and its finger targets' mean offset (rad, policy - demo; + closes a flexion joint), per joint
+            # in keys.FINGER_JOINTS order and as each finger's mean
+            "reached_signed_mm": signed(pol["after_pos"], demo["after_pos"]) * 1e3,
+            "finger_target_signed_rad": fingers,
+            "finger_target_signed_by_finger_rad": dict(zip(keys.FINGERTIPS, fingers.reshape(4, 4).mean(1))),
             "policy_fd_mean_n": pol["points"][ps][:, keys.ACTION_FORCE].mean(0),
             "demo_fd_mean_n": demo["points"][ds][:, keys.ACTION_FORCE].mean(0)}
 
