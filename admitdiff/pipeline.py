@@ -104,6 +104,10 @@ class Preset:
     # keep the teachers' checkpoint every this many steps (<run_dir>/checkpoints/step=N.ckpt; None: only the
     # resume point): the budget curve distils and evaluates a student from each (``pipeline_curve``)
     keep_teacher_every: int | None = None
+    # LightningCLI's seed_everything of every training run (weights' init, window sampling, noise draws): 0 is
+    # what every published training used; another value gives an independent training of the same preset, to
+    # see how much of a cell is the training's luck (two demo-preset students differed by 1.3x in chatter)
+    train_seed: int = 0
 
     def with_workers(self, workers: int) -> "Preset":
         """This preset with ``workers`` processes for collection and for every evaluation cell, DP's too (a
@@ -129,6 +133,8 @@ class Preset:
                              f"{self.execute_points!r}, {self.ensemble!r}")
         if self.keep_teacher_every is not None and self.keep_teacher_every < 1:
             raise ValueError(f"Preset.keep_teacher_every must be >= 1 or None, got {self.keep_teacher_every!r}")
+        if not isinstance(self.train_seed, int) or isinstance(self.train_seed, bool) or self.train_seed < 0:
+            raise ValueError(f"Preset.train_seed must be an integer >= 0, got {self.train_seed!r}")
         if self.dp_inference not in ("ancestral", "ddim") or self.dp_num_steps < 1:
             raise ValueError(f"Preset.dp_inference must be ancestral or ddim and dp_num_steps >= 1, got "
                              f"{self.dp_inference!r}, {self.dp_num_steps}")
@@ -179,7 +185,7 @@ def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: P
             "--trainer.max_steps", str(preset.steps[run]), "--trainer.max_epochs", "-1",
             "--trainer.check_val_every_n_epoch", "1000000", "--trainer.limit_val_batches", "2",
             "--model.init_args.optim.warmup_steps", str(preset.warmup_steps),
-            "--model.init_args.optim.lr", str(preset.lr)]
+            "--model.init_args.optim.lr", str(preset.lr), "--seed_everything", str(preset.train_seed)]
     if teacher is None:  # the student inherits the architecture from its teacher
         p = "--model.init_args.policy."
         args += [p + "object_state_dim", str(obs_dim if preset.low_dim else 0),

@@ -3,7 +3,7 @@
     python tools/reproduce.py [--tasks insertion door drawer wipe draw] [--vision] [--out runs/study]
                               [--preset study|long|full] [--results-md docs/results_study.md]
                               [--stages collect train eval curve] [--methods dp cp admitdiff_wo_fc admitdiff]
-                              [--split dev|test] [--backend local|ray]
+                              [--split dev|test] [--backend local|ray] [--train-seed N]
     python tools/reproduce.py --check         # every committed table against its per-episode files
 
 Low-dimensional observations by default (CPU-sized); ``--vision`` trains on the task's cameras instead.
@@ -56,6 +56,9 @@ def main() -> None:
     ap.add_argument("--address", default=None, help="with --backend ray: a running cluster (auto, HOST:PORT)")
     ap.add_argument("--workers", type=int, default=None, help="collection and evaluation workers, every cell "
                     "(default: the preset's; study and long evaluate DP on 8)")
+    ap.add_argument("--train-seed", type=int, default=0, metavar="N",
+                    help="seed_everything of every training (default 0, what the published trainings used); another "
+                         "N trains the same preset independently (use its own --out)")
     ap.add_argument("--split", choices=["dev", "test"], default="dev",
                     help="evaluation seeds: dev (tuning, the default) or test (the final tables only: held-out "
                          "world seeds, cells in <out>/results_test)")
@@ -70,7 +73,9 @@ def main() -> None:
     args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
     name = published_name(args.results_md, args.preset, args.vision, args.split)
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
-    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision)
+    if args.train_seed < 0:
+        ap.error(f"--train-seed must be >= 0, got {args.train_seed}")
+    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision, train_seed=args.train_seed)
     if args.workers:
         preset = preset.with_workers(args.workers)
     t0 = time.perf_counter()
