@@ -435,7 +435,8 @@ def _evaluate_cell(task: str, method: str, export: Path, preset: Preset, out: Pa
     from admitdiff.evaluation.rollout import evaluate
 
     options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if method == "dp" else {}
-    options.update(execution=ChunkOptions(execute_points=preset.execute_points, ensemble=preset.ensemble))  # every method alike
+    # every method alike: the preset's execution
+    options.update(execution=ChunkOptions(execute_points=preset.execute_points, ensemble=preset.ensemble))
     # DP's own count batches its forward passes over local envs (a Ray worker runs its own policy copy)
     dp_own = method == "dp" and backend == "local" and preset.dp_workers
     workers = preset.dp_workers if dp_own else preset.workers

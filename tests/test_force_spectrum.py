@@ -11,9 +11,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tools"))
-
-from admitdiff.evaluation.metrics import band_power, run_band_powers  # noqa: E402
+from admitdiff.evaluation.metrics import band_power, run_band_powers
 
 DT = 0.002
 EDGES = [0, 9, 20, 60, 250]       # 5 Hz's main lobe (2-8 Hz bins) in the first, 40 Hz's in the third

@@ -117,20 +117,28 @@ def runs(mask, min_len: int = 1, max_gap: int = 0) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(starts, stops) if b - a >= min_len]
 
 
-def band_power(x, dt: float, low_hz: float, high_hz: float = math.inf,
-               window_s: float = CHATTER_WINDOW_S) -> float:
-    """Power (unit^2) of a (T, 3) or (T,) signal in the band ``low_hz`` < f <= ``high_hz``: Welch PSD (Hann,
-    linear detrend, half overlap), integrated over the bins in the band, summed over columns. A sinusoid of
-    amplitude A inside the band contributes A^2 / 2. NaN if shorter than a window."""
+def band_powers(x, dt: float, edges_hz, window_s: float = CHATTER_WINDOW_S) -> np.ndarray | None:
+    """(bands, C) power (unit^2) of each column of a (T, C) or (T,) signal in each band ``edges_hz[i] < f <=
+    edges_hz[i+1]``: one Welch PSD (Hann, linear detrend, half overlap) integrated over the bins of each band.
+    A sinusoid of amplitude A inside a band contributes A^2 / 2 to it. None if shorter than a window."""
     from scipy.signal import welch
 
     a = np.asarray(x, dtype=np.float64)
     a = a[:, None] if a.ndim == 1 else a
     n = int(round(window_s / dt))
     if len(a) < n:
-        return math.nan
+        return None
     f, p = welch(a, fs=1.0 / dt, window="hann", nperseg=n, detrend="linear", axis=0, scaling="density")
-    return float(p[(f > low_hz) & (f <= high_hz)].sum() * (f[1] - f[0]))
+    return np.stack([p[(f > lo) & (f <= hi)].sum(axis=0) for lo, hi in zip(edges_hz[:-1], edges_hz[1:])]) \
+        * (f[1] - f[0])
+
+
+def band_power(x, dt: float, low_hz: float, high_hz: float = math.inf,
+               window_s: float = CHATTER_WINDOW_S) -> float:
+    """Power (unit^2) of a (T, 3) or (T,) signal in the band ``low_hz`` < f <= ``high_hz``, summed over columns
+    (:func:`band_powers`). NaN if shorter than a window."""
+    bp = band_powers(x, dt, (low_hz, high_hz), window_s)
+    return math.nan if bp is None else float(bp.sum())
 
 
 def high_frequency_power(x, dt: float, cutoff_hz: float = CHATTER_CUTOFF_HZ,
@@ -140,47 +148,36 @@ def high_frequency_power(x, dt: float, cutoff_hz: float = CHATTER_CUTOFF_HZ,
 
 
 def run_band_powers(x, dt: float, mask, edges_hz, window_s: float = CHATTER_WINDOW_S,
-                    max_gap_s: float = CONTACT_GAP_S) -> list[float] | None:
+                    max_gap_s: float = CONTACT_GAP_S) -> list[list[float]] | None:
     """Per-column power (unit^2) in each band ``edges_hz[i] < f <= edges_hz[i+1]`` of a (T, C) signal on the runs
-    of ``mask`` at least a Welch window long (the runs :func:`chatter_power` uses), averaged weighted by run
-    length: a (bands, C) nested list, or None if no run is long enough. Chatter is the sum over the bands above
-    ``CHATTER_CUTOFF_HZ`` and the columns of the measured force's table."""
+    of ``mask`` (gaps of up to ``max_gap_s`` closed) at least a Welch window long, averaged weighted by run
+    length: a (bands, C) nested list, or None if no run is long enough. The runs and the weighting of the chatter
+    (:func:`chatter_axes`: the force's one band above ``CHATTER_CUTOFF_HZ``)."""
     a = np.asarray(x, dtype=np.float64)
     a = a[:, None] if a.ndim == 1 else a
     segs = runs(np.asarray(mask, bool), min_len=int(round(window_s / dt)), max_gap=int(round(max_gap_s / dt)))
     if not segs:
         return None
-    lengths = np.array([b - s for s, b in segs], dtype=np.float64)
-    out = np.zeros((len(edges_hz) - 1, a.shape[1]))
-    for i, (lo, hi) in enumerate(zip(edges_hz[:-1], edges_hz[1:])):
-        for c in range(a.shape[1]):
-            p = [band_power(a[s:b, c], dt, lo, hi, window_s) for s, b in segs]
-            out[i, c] = np.average(p, weights=lengths)
-    return out.tolist()
+    per_run = np.stack([band_powers(a[s:b], dt, edges_hz, window_s) for s, b in segs])   # (runs, bands, C)
+    return np.average(per_run, axis=0, weights=[b - s for s, b in segs]).tolist()
 
 
-def chatter_power(force, dt: float, mask=None, cutoff_hz: float = CHATTER_CUTOFF_HZ,
-                  window_s: float = CHATTER_WINDOW_S, max_gap_s: float = CONTACT_GAP_S,
-                  threshold_n: float = CONTACT_THRESHOLD_N) -> float:
-    """Chatter (N^2): the measured force's power above ``cutoff_hz`` on the runs of ``mask`` (default: the
-    contact samples) at least a Welch window long, averaged weighted by run length. NaN if no such run."""
+def chatter_axes(force, dt: float, mask=None, cutoff_hz: float = CHATTER_CUTOFF_HZ,
+                 window_s: float = CHATTER_WINDOW_S, max_gap_s: float = CONTACT_GAP_S,
+                 threshold_n: float = CONTACT_THRESHOLD_N) -> tuple[float, float, float]:
+    """Chatter per world axis (N^2, x, y, z): the measured force's power above ``cutoff_hz`` on the runs of
+    ``mask`` (default: the contact samples) at least a Welch window long, averaged weighted by run length
+    (:func:`run_band_powers`). NaN on every axis if no such run."""
     f = _as_traj(force, "force")
     m = contact_mask(f, threshold_n) if mask is None else np.asarray(mask, bool)
-    n = int(round(window_s / dt))
-    segs = runs(m, min_len=n, max_gap=int(round(max_gap_s / dt)))
-    if not segs:
-        return math.nan
-    powers = [high_frequency_power(f[a:b], dt, cutoff_hz, window_s) for a, b in segs]
-    lengths = [b - a for a, b in segs]
-    return float(np.average(powers, weights=lengths))
+    bp = run_band_powers(f, dt, m, (cutoff_hz, math.inf), window_s, max_gap_s)
+    return (math.nan,) * 3 if bp is None else tuple(float(v) for v in bp[0])  # type: ignore[return-value]
 
 
-def chatter_axes(force, dt: float, mask=None, **kw) -> tuple[float, float, float]:
-    """:func:`chatter_power` of each world axis alone (N^2, x, y, z) on the same runs; they sum to the total
-    (the power of a (T, 3) signal is the sum of its columns')."""
-    f = _as_traj(force, "force")
-    m = contact_mask(f, kw.get("threshold_n", CONTACT_THRESHOLD_N)) if mask is None else mask
-    return tuple(chatter_power(f * (np.arange(3) == i), dt, m, **kw) for i in range(3))  # type: ignore[return-value]
+def chatter_power(force, dt: float, mask=None, **kw) -> float:
+    """Chatter (N^2): the sum over the axes of :func:`chatter_axes` (the power of a (T, 3) signal is the sum of
+    its columns'); NaN if no contact run is a window long."""
+    return float(sum(chatter_axes(force, dt, mask, **kw)))
 
 
 def limit_hits(trace_limits, names) -> dict[str, int]:
@@ -315,11 +312,10 @@ def episode_metrics(*, success: bool, duration_s: float, force, force_desired, p
         rmse = tracking_rmse(force, force_desired, contact)["rmse_n"]
         steady = tracking_rmse(force, force_desired, smask)
     lat = np.asarray(latencies_s, dtype=np.float64)
-    axes = chatter_axes(force, dt, contact)
+    axes = chatter_axes(force, dt, contact)    # one Welch pass per contact run for the total and the axes
     extra = {f"steady_{k}": v for k, v in steady.items()}
     extra.update({"steady_fraction": float(smask.mean()) if len(smask) else math.nan,
-             # the total is the sum of the axes' powers (chatter_axes): one Welch pass per axis, not four
-             "chatter_n2": float(sum(axes)),
+             "chatter_n2": float(sum(axes)),   # chatter_power without a second pass
              **dict(zip(("chatter_x_n2", "chatter_y_n2", "chatter_z_n2"), axes)),
              "force_limit_hits": float(np.sum(force_limited)) if force_limited is not None else math.nan})
     if points is not None and chunk_len:

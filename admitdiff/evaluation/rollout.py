@@ -384,9 +384,9 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     ``num_steps`` / ``dp_inference``: sample a DDPM policy (DP) with that many steps / ``"ancestral"`` or
     ``"ddim"`` instead of its export's setting (the same network, another sampler). ``execution``: how chunks
     are executed (:class:`~admitdiff.evaluation.policy_module.ChunkOptions`, issue 23's options; None: the
-    paper's execution, every option off); meta.json records them (``execution``). ``admittance_overrides``: fields of the task's admittance
-    config to replace in every env (``{"force_limit_n": None}``: no protective limit); meta.json records the
-    config that ran (``admittance``)."""
+    paper's execution, every option off); meta.json records them (``execution``). ``admittance_overrides``:
+    fields of the task's admittance config to replace in every env (``{"force_limit_n": None}``: no protective
+    limit); meta.json records the config that ran (``admittance``)."""
     if task not in keys.ALL_TASKS:
         raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
     if trials < 1 or workers < 1:
