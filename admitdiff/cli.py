@@ -200,7 +200,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     overrides = _admittance_overrides(args)
     execution = ChunkOptions(execute_points=args.execute_points, blend_points=args.blend, ensemble=args.ensemble,
                              ensemble_taper=args.ensemble_taper, warm_start=args.warm_start,
-                             samples_per_chunk=args.samples, finger_cutoff_hz=args.finger_cutoff)
+                             samples_per_chunk=args.samples, finger_cutoff_hz=args.finger_cutoff,
+                             pos_offset_m=args.pos_offset)
     cells = _eval_cells(args)
     policy_device(args.device, args.backend)   # a bad --device fails before a Ray cluster is started for it
     cluster = contextlib.nullcontext()
@@ -385,6 +386,9 @@ def _add_eval_commands(sub) -> None:
     ev.add_argument("--finger-cutoff", type=_positive_float, default=None, metavar="HZ",
                     help="low-pass the executed finger targets (first order, HZ cut-off at the 10 Hz policy rate) "
                          "across points and chunks (issue 23; default off, the fingers as predicted)")
+    ev.add_argument("--pos-offset", type=float, nargs=3, default=None, metavar=("DX", "DY", "DZ"),
+                    help="add a constant world-frame offset (m) to every executed p_d: a probe of where the policy "
+                         "holds an object, or a calibration offset (issue 23; default off)")
     ev.add_argument("--force-limit", type=_force_limit, default=None, metavar="N|off",
                     help="the protective force limit (N) every controller backs off at, or 'off' (default: the "
                          "task's admittance.force_limit_n); meta.json records the admittance config that ran")

@@ -224,3 +224,27 @@ def test_tapered_ensemble_fades_each_chunk_in_and_out_by_the_hann_closed_form():
     assert float(plain.diff().abs().max()) == pytest.approx(0.5)
     with pytest.raises(ValueError, match="ensemble_taper needs ensemble"):
         ChunkPolicy(policy=OffsetPolicy(), ensemble_taper=True)
+
+
+def test_pos_offset_shifts_every_executed_p_d_and_nothing_else():
+    """``pos_offset_m`` adds the same world-frame vector to the position of every executed point, after the
+    ensembling (whose kept predictions stay unshifted: chunk c executes x = V * step, y = D * c or the ensemble's
+    mean of it, plus the offset exactly); rotation, fingers and force are as without it."""
+    offset = (1e-3, -2e-3, -4e-3)                              # m, world
+    plain = _run_ensemble(0.0, chunks=3)
+    module = ChunkPolicy(policy=OffsetPolicy(), ensemble=0.0, pos_offset_m=offset)
+    shifted = []
+    for c in range(3):
+        td = TensorDict({keys.EE_POS: torch.zeros(2, TA, 3), CHUNK_VALID: torch.full((2, TA), c > 0)}, [2])
+        shifted.append(module(td)["action"])
+    shifted = torch.cat(shifted, dim=1)                        # (2, 3 Ta, 28)
+    want = plain.clone()
+    want[..., 0] += 1e-3
+    want[..., 1] -= 2e-3
+    want[..., 2] -= 4e-3
+    assert torch.allclose(shifted, want, rtol=0, atol=1e-15)
+    assert torch.equal(shifted[..., 3:], plain[..., 3:])
+    assert torch.allclose(shifted[..., 2], torch.tensor(-4e-3, dtype=torch.float64))   # every chunk's z is 0
+    for bad in ((0.0, 0.0), (0.0, float("nan"), 0.0)):
+        with pytest.raises(ValueError, match="pos_offset_m"):
+            ChunkPolicy(policy=OffsetPolicy(), pos_offset_m=bad)

@@ -113,12 +113,12 @@ def test_execution_options_from_the_command_line(exported):
 
     root, pol = exported
     res = _eval(pol["admitdiff"], root / "res_ens", "--trials", "1", "--seconds", "1", "--execute-points", "2",
-                "--ensemble", "0.01", "--warm-start", "0.5", "--finger-cutoff", "2")
+                "--ensemble", "0.01", "--warm-start", "0.5", "--finger-cutoff", "2", "--pos-offset", "0", "0", "-0.002")
     assert res.returncode == 0, res.stderr[-3000:]
     meta = json.loads((root / "res_ens" / "meta.json").read_text())
     assert meta["action_horizon"] == 2 and meta["execution"] == {
         "execute_points": 2, "export_action_horizon": 8, "blend_points": 0, "ensemble": 0.01, "warm_start": 0.5,
-        "finger_cutoff_hz": 2.0}
+        "finger_cutoff_hz": 2.0, "pos_offset_m": [0.0, 0.0, -0.002]}
     (trace,) = (root / "res_ens" / "traces").glob("ep_*.npz")
     assert np.load(trace)["force"].shape == (10 * 50, 3)    # 1 s = 10 policy steps = 5 chunks of 2
     assert np.load(trace)["fingers_cmd_10hz"].shape == np.load(trace)["fingers_10hz"].shape == (10, 16)
@@ -126,7 +126,8 @@ def test_execution_options_from_the_command_line(exported):
                          (("--ensemble", "0.01", "--blend", "1"), "not combined with blend_points"),
                          (("--blend", "8"), "blend_points must be an int in [0, 7]"),
                          (("--warm-start", "0"), "warm_start must be in (0.002, 80.0]"),
-                         (("--finger-cutoff", "0"), "--finger-cutoff")):
+                         (("--finger-cutoff", "0"), "--finger-cutoff"),
+                         (("--pos-offset", "0", "nan", "0"), "pos_offset_m must be 3 finite numbers")):
         bad = _eval(pol["admitdiff"], root / "res_bad_opts", "--trials", "1", *extra)
         assert bad.returncode == 2 and words in bad.stderr, (extra, bad.stderr[-2000:])
         assert "Traceback" not in bad.stderr

@@ -227,10 +227,11 @@ def test_cells_table_notes_each_execution_option(tmp_path):
     atomic_write_json(res / "b_options" / "meta.json", {
         "task": "drawer", "method": "admitdiff", "trials": 2, "mode": "admittance",
         "execution": {"execute_points": 3, "ensemble": 0.01, "blend_points": 0, "ensemble_taper": True,
-                      "samples_per_chunk": 64},
+                      "samples_per_chunk": 64, "pos_offset_m": [0.0, 0.0, -0.0021]},
         "admittance": {"mass": 6.0, "damping": [550, 100, 100], "feedforward_cutoff_hz": 0.5}})
     table = cells_table(*find_runs([res])).split("The steady pull")[0]
     row = next(line for line in table.splitlines() if line.startswith("| b_options |"))
-    assert "| 3 / 0.01 / off, tapered, mean of 64 samples, v_d low-passed at 0.5 Hz |" in row
+    assert "| 3 / 0.01 / off, tapered, mean of 64 samples, v_d low-passed at 0.5 Hz, p_d offset +0 / +0 / -2.1 mm |" \
+        in row
     plain = next(line for line in table.splitlines() if line.startswith("| a_plain |"))
     assert "low-passed" not in plain and "tapered" not in plain

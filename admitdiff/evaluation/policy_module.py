@@ -53,8 +53,8 @@ class ChunkOptions:
     Args:
         execute_points: points of every chunk executed before the next prediction (To <= n <= the export's Ta,
             ``rollout.set_execute_points``); None: the export's Ta.
-        blend_points, ensemble, ensemble_taper, warm_start, samples_per_chunk, finger_cutoff_hz: the
-            :class:`ChunkPolicy` keyword arguments of those names (their meaning and defaults there).
+        blend_points, ensemble, ensemble_taper, warm_start, samples_per_chunk, finger_cutoff_hz, pos_offset_m:
+            the :class:`ChunkPolicy` keyword arguments of those names (their meaning and defaults there).
     """
 
     execute_points: int | None = None
@@ -64,6 +64,7 @@ class ChunkOptions:
     warm_start: float | None = None
     samples_per_chunk: int = 1
     finger_cutoff_hz: float | None = None
+    pos_offset_m: tuple[float, float, float] | None = None
 
     def module_kwargs(self) -> dict:
         """:class:`ChunkPolicy`'s keyword arguments, as meta.json's ``execution`` records them: ``blend_points``
@@ -78,6 +79,8 @@ class ChunkOptions:
             kw["samples_per_chunk"] = self.samples_per_chunk
         if self.finger_cutoff_hz is not None:
             kw["finger_cutoff_hz"] = float(self.finger_cutoff_hz)
+        if self.pos_offset_m is not None:
+            kw["pos_offset_m"] = [float(v) for v in self.pos_offset_m]
         return kw
 
 
@@ -116,6 +119,9 @@ class ChunkPolicy(TensorDictModuleBase):
             first-order low-pass y += a (x - y), a = ``lowpass_alpha(f, 0.1 s)``, applied after the options
             above, point by point and across chunks; a fresh episode starts from its first point. None
             (default): the fingers as predicted (the paper).
+        pos_offset_m (sequence of 3 floats, optional): a constant world-frame offset (m) added to every
+            executed point's p_d after all of the above (a probe of where the policy holds an object, or a
+            calibration offset between a policy's frame and a robot's). None (default): p_d as predicted.
 
     Writes ``action`` (..., Ta, 28) float64, the executed points of the predicted chunk
     (``AdmitDiffPolicy.executed_points``: indices To - 1 .. To - 2 + Ta), and ``policy_latency_s`` (..., 1).
@@ -133,9 +139,13 @@ class ChunkPolicy(TensorDictModuleBase):
 
     def __init__(self, *, policy, seed: int = 0, num_steps: int | None = None, blend_points: int = 0,
                  ensemble: float | None = None, warm_start: float | None = None,
-                 samples_per_chunk: int = 1, finger_cutoff_hz: float | None = None, ensemble_taper: bool = False):
+                 samples_per_chunk: int = 1, finger_cutoff_hz: float | None = None, ensemble_taper: bool = False,
+                 pos_offset_m=None):
         super().__init__()
         c = policy.config
+        self.pos_offset = None if pos_offset_m is None else torch.as_tensor(pos_offset_m, dtype=torch.float64)
+        if self.pos_offset is not None and (self.pos_offset.shape != (3,) or not torch.isfinite(self.pos_offset).all()):
+            raise ValueError(f"pos_offset_m must be 3 finite numbers (m, world frame), got {pos_offset_m!r}")
         if isinstance(samples_per_chunk, bool) or int(samples_per_chunk) != samples_per_chunk or \
                 samples_per_chunk < 1 or (samples_per_chunk > 1 and warm_start is not None):
             raise ValueError(f"samples_per_chunk must be an int >= 1 and not combined with warm_start, got "
@@ -202,6 +212,9 @@ class ChunkPolicy(TensorDictModuleBase):
             action = self._ensemble(chunk.to(torch.float64).cpu(), fresh)
         if self.finger_alpha is not None:
             action = self._lowpass_fingers(action, fresh)
+        if self.pos_offset is not None:
+            action = action.clone()
+            action[..., keys.ACTION_POS] += self.pos_offset                              # (B, Ta, 3) m, world
         lat = torch.full((action.shape[0], 1), latency, dtype=torch.float64)
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])

@@ -472,7 +472,8 @@ def _execution_note(execution: dict, admittance: dict | None = None) -> str:
     """The execution options of a cell beyond points / ensemble / blend, each as ', ...': 'warm start sigma'
     (``eval --warm-start``), 'tapered' (``--ensemble-taper``), 'mean of K samples' (``--samples K``), 'fingers
     low-passed at f Hz' (``--finger-cutoff``), 'v_d low-passed at f Hz' (the admittance's
-    ``feedforward_cutoff_hz``, meta.json's ``admittance``); '' for none."""
+    ``feedforward_cutoff_hz``, meta.json's ``admittance``), 'p_d offset x/y/z mm' (``--pos-offset``); '' for
+    none."""
     notes = [f"warm start {execution['warm_start']:g}"] if execution.get("warm_start") is not None else []
     if execution.get("ensemble_taper"):
         notes.append("tapered")
@@ -482,6 +483,8 @@ def _execution_note(execution: dict, admittance: dict | None = None) -> str:
         notes.append(f"fingers low-passed at {execution['finger_cutoff_hz']:g} Hz")
     if (admittance or {}).get("feedforward_cutoff_hz") is not None:
         notes.append(f"v_d low-passed at {admittance['feedforward_cutoff_hz']:g} Hz")
+    if execution.get("pos_offset_m") is not None:
+        notes.append("p_d offset " + " / ".join(f"{1000 * v:+g}" for v in execution["pos_offset_m"]) + " mm")
     return "".join(f", {n}" for n in notes)
 
 

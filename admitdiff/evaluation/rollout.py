@@ -338,7 +338,7 @@ def run_episodes(task: str, policy, mode: str, trials: int, workers: int = 1, se
     episode the same seed and the same sampler noise (``ChunkPolicy``). ``report``: filled with what the backend
     observed (``workers_lost``, ``episodes_rerun``). ``progress``: a progress-bar label, or None for no bar.
     ``chunk_options``: ``ChunkPolicy``'s execution options (``blend_points``, ``ensemble``, ``warm_start``,
-    ``samples_per_chunk``, ``ensemble_taper``, ``finger_cutoff_hz``; issue 23).
+    ``samples_per_chunk``, ``ensemble_taper``, ``finger_cutoff_hz``, ``pos_offset_m``; issue 23).
     ``admittance_overrides``: fields of the task's admittance config every env replaces (its protective limit)."""
     from torchrl.envs import ParallelEnv, SerialEnv
 
