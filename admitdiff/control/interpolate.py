@@ -191,6 +191,36 @@ def query_times(t0: Tensor | float, n: int, dt: float, batch_size: int | None = 
     return t0[:, None] + k
 
 
+def _segment_table(chunk: Chunk, times: Tensor, seg: Tensor) -> Tensor:
+    """(B, S, 16) per segment [t_lo | half-angle rate | q_lo | q_side | omega | position slope]: everything of
+    the S = N - 1 segments that does not depend on the query time (``times``: (B, N) s; ``seg``: (B, S) s)."""
+    inv_seg = (1.0 / seg).unsqueeze(-1)  # (B, S, 1)
+    slope_pos = (chunk.pos[:, 1:] - chunk.pos[:, :-1]) * inv_seg  # (B, S, 3) m/s
+    q = chunk.quat  # unit (normalised at construction)
+    q_lo, q_hi = q[:, :-1], q[:, 1:]
+    ones4 = q.new_ones(4, 1)
+    # Slerp, shortest arc (as scipy Slerp on SO(3)): flip q_hi into the hemisphere of q_lo, then
+    # q(alpha) = cos(alpha theta) q_lo + sin(alpha theta) q_perp with q_perp the unit quaternion orthogonal to
+    # q_lo in their plane and theta = atan2(|q_hi - c q_lo|, c) in [0, pi/2] half the rotation angle.
+    # Robust at theta -> 0 (q_perp's direction is then noise, but multiplied by sin(alpha theta) ~ 0).
+    c = (q_lo * q_hi) @ ones4  # (B, S, 1)
+    sgn = torch.sign(torch.sign(c) + 0.5)  # +1 for c >= 0
+    q_hi = q_hi * sgn
+    c = c * sgn
+    perp = q_hi - c * q_lo
+    pn = torch.sqrt(((perp * perp) @ ones4).clamp_min(torch.finfo(q.dtype).tiny))
+    theta = torch.atan2(pn, c)  # (B, S, 1)
+    q_side = perp / pn
+    half_rate = theta * inv_seg  # rad/s of the half angle
+    # world-frame angular velocity: 2 theta / seg about the world axis = vec(q_side * conj(q_lo))
+    lw, lv, pw, pv = q_lo[..., :1], q_lo[..., 1:], q_side[..., :1], q_side[..., 1:]
+    axis_w = lw * pv - pw * lv - geo._cross(pv, lv)
+    omega = axis_w * (2.0 * half_rate)  # (B, S, 3)
+    t_lo = times[:, :-1].unsqueeze(-1)
+    table = torch.cat((t_lo, half_rate, q_lo, q_side, omega, slope_pos), dim=-1)  # (B, S, 16)
+    return table
+
+
 def interpolate(chunk: Chunk, t_query: Tensor) -> Desired:
     """Desired values at ``t_query`` ((M,) shared by all envs, or (B, M)), in s on the chunk's time axis.
 
@@ -219,34 +249,10 @@ def interpolate(chunk: Chunk, t_query: Tensor) -> Desired:
                        fingers=held[..., POS_DIM:POS_DIM + FINGER_DIM], force=held[..., POS_DIM + FINGER_DIM:],
                        vel=zeros3, acc=zeros3.clone(), ang_vel=zeros3.clone())
 
-    # ---- per segment (B, S = N - 1): everything that does not depend on the query time -----------------
     S = N - 1
     times = chunk.times.contiguous()
     seg = times[:, 1:] - times[:, :-1]  # (B, S) s, > 0 (validated)
-    inv_seg = (1.0 / seg).unsqueeze(-1)  # (B, S, 1)
-    slope_pos = (chunk.pos[:, 1:] - chunk.pos[:, :-1]) * inv_seg  # (B, S, 3) m/s
-    q = chunk.quat  # unit (normalised at construction)
-    q_lo, q_hi = q[:, :-1], q[:, 1:]
-    ones4 = q.new_ones(4, 1)
-    # Slerp, shortest arc (as scipy Slerp on SO(3)): flip q_hi into the hemisphere of q_lo, then
-    # q(alpha) = cos(alpha theta) q_lo + sin(alpha theta) q_perp with q_perp the unit quaternion orthogonal to
-    # q_lo in their plane and theta = atan2(|q_hi - c q_lo|, c) in [0, pi/2] half the rotation angle.
-    # Robust at theta -> 0 (q_perp's direction is then noise, but multiplied by sin(alpha theta) ~ 0).
-    c = (q_lo * q_hi) @ ones4  # (B, S, 1)
-    sgn = torch.sign(torch.sign(c) + 0.5)  # +1 for c >= 0
-    q_hi = q_hi * sgn
-    c = c * sgn
-    perp = q_hi - c * q_lo
-    pn = torch.sqrt(((perp * perp) @ ones4).clamp_min(torch.finfo(q.dtype).tiny))
-    theta = torch.atan2(pn, c)  # (B, S, 1)
-    q_side = perp / pn
-    half_rate = theta * inv_seg  # rad/s of the half angle
-    # world-frame angular velocity: 2 theta / seg about the world axis = vec(q_side * conj(q_lo))
-    lw, lv, pw, pv = q_lo[..., :1], q_lo[..., 1:], q_side[..., :1], q_side[..., 1:]
-    axis_w = lw * pv - pw * lv - geo._cross(pv, lv)
-    omega = axis_w * (2.0 * half_rate)  # (B, S, 3)
-    t_lo = times[:, :-1].unsqueeze(-1)
-    table = torch.cat((t_lo, half_rate, q_lo, q_side, omega, slope_pos), dim=-1)  # (B, S, 16)
+    table = _segment_table(chunk, times, seg)  # (B, S, 16)
     C = table.shape[-1]
 
     # ---- per query (B, M) ---------------------------------------------------------------------------------

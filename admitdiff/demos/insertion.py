@@ -59,102 +59,112 @@ class InsertionDemonstrator(GraspingDemonstrator):
     def update(self, obs):
         if self.pick_update(obs):
             return
-        p = self.task.p
-        F = obs[keys.WRENCH][:3]
         s = obs[keys.OBJECT_STATE]
-        dt = keys.POLICY_DT
-        mark = s[MARK_XY]
-        tip = s[PRONG_TIP]
-        top = p["socket_height_m"]                          # nominal board top (the true one is hidden)
         if self.phase == "approach":
-            if self._stage_a == 0:                          # turn and carry with the nominal in-hand offset
-                self.hand_yaw = self._yaw_error(s)
-                datum_above_tip = s[PLUG_DATUM][2] - s[PRONG_TIP][2]
-                tgt = np.array([mark[0], mark[1], top + datum_above_tip + ABOVE_M + 0.03])
-                self.move(1.6, pos=tools.grasp_ee_pos(tgt, self.hand_yaw) + self.offset(self.noise.pos_std_m),
-                          quat=tools.grasp_quat(self.hand_yaw))
-                self.hold(0.3)
-            elif self._stage_a == 1:                        # correct the heading the plug actually has in hand
-                err = self._yaw_error(s)
-                self.notes["yaw_error_after_turn_rad"] = err
-                self.hand_yaw += err
-                self.step_to(quat=tools.grasp_quat(self.hand_yaw))
-                self.hold(0.4)
-            else:                                           # measured tip: put it over the tape's centre
-                off = tip - obs[keys.EE_POS]
-                self.notes["yaw_error_before_descent_rad"] = self._yaw_error(s)
-                tgt = np.array([mark[0], mark[1], top + ABOVE_M])
-                self.move(0.9, pos=tgt - off + self.offset(self.noise.align_std_m))
-                self.hold(0.2)
-                self.set_phase("contact")
-                self._steps = 0
+            self._approach(obs, s)
             self._stage_a += 1
             return
         self._steps += 1
         depth = float(s[INSERTION_DEPTH])
         if self.phase == "contact":
-            if F[2] > CONTACT_N or depth > DROP_M or self._steps > 60:
-                self.notes["contact_found"] = bool(F[2] > CONTACT_N)
-                self.notes["depth_at_contact_m"] = depth
-                self.notes["tip_to_mark_at_contact_m"] = (tip[:2] - mark).tolist()
-                self.set_phase("manipulate", pause=False)
-                self.center = mark.copy()                   # spiral about the tape's centre
-                self.theta = 0.0
-                self.seating = depth > DROP_M
-                self._steps = 0
-                self.update(obs)
-            else:
-                self.step_to(pos=self.pos - [0.0, 0.0, DESCENT_M_S * dt])
-            return
-        if self.phase == "manipulate":
-            force = self.force.copy()
-            # keep the prong square with the hole while it slides (friction turns the plug a little in the cage)
-            self.hand_yaw += float(np.clip(YAW_GAIN * self._yaw_error(s), -YAW_STEP_RAD, YAW_STEP_RAD))
-            quat = tools.grasp_quat(self.hand_yaw)
-            if not self.seating:
-                force[2] = min(SEARCH_N * self.force_scale, force[2] + SEARCH_N / 3)
-                if depth > DROP_M:
-                    self.seating = True
-                    self._steps = 0
-                    self.notes["found_at_spiral_radius_m"] = self._radius()
-                    self.step_to(force=force, quat=quat)
-                    return
-                if self._radius() > SPIRAL_MAX_M:           # not found: start over from the centre
-                    self.notes["spiral_restarts"] = self.notes.get("spiral_restarts", 0) + 1
-                    self.theta = 0.0
-                    if self.notes["spiral_restarts"] > 2:
-                        self.set_phase("release")
-                        self.step_to(force=np.zeros(3))
-                        return
-                self.theta += SPIRAL_M_S * dt / max(self._radius(), 0.001)
-                r = self._radius()
-                want = self.center + r * np.array([math.cos(self.theta), math.sin(self.theta)])
-                # place p_d where the measured tip offset puts the tip on the spiral, from the measured EE position
-                # (no accumulation: a tip caught on the hole's edge must not wind p_d up into a large force)
-                pos = self.pos.copy()
-                pos[:2] = obs[keys.EE_POS][:2] + np.clip(want - tip[:2], -TIP_STEP_M, TIP_STEP_M)
-                self.step_to(pos=pos, force=force, quat=quat)
-                return
-            # seating: press harder, let p_d follow the prong down, and let the hole centre the plug: p_d's xy follows
-            # the measured EE (no lateral spring pulling the prong against a wall, where it would tilt and wedge)
-            force[:2] = 0.0
-            force[2] = min(SEAT_N * self.force_scale, force[2] + SEAT_N / 5)
-            pos = self.pos.copy()
-            pos[:2] = obs[keys.EE_POS][:2]
-            if depth < self.seated_depth:
-                pos[2] -= 0.01 * dt
-            if depth >= self.seated_depth + 0.0005 or self._steps * dt > SEAT_S:
-                self.notes["depth_at_release_m"] = depth
-                self.hold(0.2)
-                self.set_phase("release")
-            self.step_to(pos=pos, force=force, quat=quat)
-            return
-        if self.phase == "release":
+            self._contact(obs, s, depth)
+        elif self.phase == "manipulate":
+            self._manipulate(obs, s, depth)
+        elif self.phase == "release":
             if self._released:
                 self.done = True
                 return
             self.release_moves(obs, self.hand_yaw)
             self._released = True
+
+    def _approach(self, obs, s) -> None:
+        """Carry the plug over the tape (stage 0), correct its heading in hand (1), put the measured tip over the
+        tape's centre and start the descent (2)."""
+        mark, tip = s[MARK_XY], s[PRONG_TIP]
+        top = self.task.p["socket_height_m"]                # nominal board top (the true one is hidden)
+        if self._stage_a == 0:                          # turn and carry with the nominal in-hand offset
+            self.hand_yaw = self._yaw_error(s)
+            datum_above_tip = s[PLUG_DATUM][2] - s[PRONG_TIP][2]
+            tgt = np.array([mark[0], mark[1], top + datum_above_tip + ABOVE_M + 0.03])
+            self.move(1.6, pos=tools.grasp_ee_pos(tgt, self.hand_yaw) + self.offset(self.noise.pos_std_m),
+                      quat=tools.grasp_quat(self.hand_yaw))
+            self.hold(0.3)
+        elif self._stage_a == 1:                        # correct the heading the plug actually has in hand
+            err = self._yaw_error(s)
+            self.notes["yaw_error_after_turn_rad"] = err
+            self.hand_yaw += err
+            self.step_to(quat=tools.grasp_quat(self.hand_yaw))
+            self.hold(0.4)
+        else:                                           # measured tip: put it over the tape's centre
+            off = tip - obs[keys.EE_POS]
+            self.notes["yaw_error_before_descent_rad"] = self._yaw_error(s)
+            tgt = np.array([mark[0], mark[1], top + ABOVE_M])
+            self.move(0.9, pos=tgt - off + self.offset(self.noise.align_std_m))
+            self.hold(0.2)
+            self.set_phase("contact")
+            self._steps = 0
+
+    def _contact(self, obs, s, depth: float) -> None:
+        """Descend until the wrist feels the board (or the prong drops into the hole), then start the spiral."""
+        F, dt = obs[keys.WRENCH][:3], keys.POLICY_DT
+        mark, tip = s[MARK_XY], s[PRONG_TIP]
+        if F[2] > CONTACT_N or depth > DROP_M or self._steps > 60:
+            self.notes["contact_found"] = bool(F[2] > CONTACT_N)
+            self.notes["depth_at_contact_m"] = depth
+            self.notes["tip_to_mark_at_contact_m"] = (tip[:2] - mark).tolist()
+            self.set_phase("manipulate", pause=False)
+            self.center = mark.copy()                   # spiral about the tape's centre
+            self.theta = 0.0
+            self.seating = depth > DROP_M
+            self._steps = 0
+            self.update(obs)
+        else:
+            self.step_to(pos=self.pos - [0.0, 0.0, DESCENT_M_S * dt])
+
+    def _manipulate(self, obs, s, depth: float) -> None:
+        """Spiral search about the tape's centre under a light press; once the prong drops, seat it and release."""
+        dt, tip = keys.POLICY_DT, s[PRONG_TIP]
+        force = self.force.copy()
+        # keep the prong square with the hole while it slides (friction turns the plug a little in the cage)
+        self.hand_yaw += float(np.clip(YAW_GAIN * self._yaw_error(s), -YAW_STEP_RAD, YAW_STEP_RAD))
+        quat = tools.grasp_quat(self.hand_yaw)
+        if not self.seating:
+            force[2] = min(SEARCH_N * self.force_scale, force[2] + SEARCH_N / 3)
+            if depth > DROP_M:
+                self.seating = True
+                self._steps = 0
+                self.notes["found_at_spiral_radius_m"] = self._radius()
+                self.step_to(force=force, quat=quat)
+                return
+            if self._radius() > SPIRAL_MAX_M:           # not found: start over from the centre
+                self.notes["spiral_restarts"] = self.notes.get("spiral_restarts", 0) + 1
+                self.theta = 0.0
+                if self.notes["spiral_restarts"] > 2:
+                    self.set_phase("release")
+                    self.step_to(force=np.zeros(3))
+                    return
+            self.theta += SPIRAL_M_S * dt / max(self._radius(), 0.001)
+            r = self._radius()
+            want = self.center + r * np.array([math.cos(self.theta), math.sin(self.theta)])
+            # place p_d where the measured tip offset puts the tip on the spiral, from the measured EE position
+            # (no accumulation: a tip caught on the hole's edge must not wind p_d up into a large force)
+            pos = self.pos.copy()
+            pos[:2] = obs[keys.EE_POS][:2] + np.clip(want - tip[:2], -TIP_STEP_M, TIP_STEP_M)
+            self.step_to(pos=pos, force=force, quat=quat)
+            return
+        # seating: press harder, let p_d follow the prong down, and let the hole centre the plug: p_d's xy follows
+        # the measured EE (no lateral spring pulling the prong against a wall, where it would tilt and wedge)
+        force[:2] = 0.0
+        force[2] = min(SEAT_N * self.force_scale, force[2] + SEAT_N / 5)
+        pos = self.pos.copy()
+        pos[:2] = obs[keys.EE_POS][:2]
+        if depth < self.seated_depth:
+            pos[2] -= 0.01 * dt
+        if depth >= self.seated_depth + 0.0005 or self._steps * dt > SEAT_S:
+            self.notes["depth_at_release_m"] = depth
+            self.hold(0.2)
+            self.set_phase("release")
+        self.step_to(pos=pos, force=force, quat=quat)
 
     def _radius(self) -> float:
         return SPIRAL_PITCH_M * self.theta / (2 * math.pi)

@@ -400,18 +400,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     torch_device = policy_device(device, backend)
     policy, export_cfg, (env_cams, image_size) = _load_checked(task, policy_dir, video)
     policy = policy.to(torch_device)
-    if dp_inference is not None:
-        if policy.config.sampler != "ddpm":
-            raise UserError(f"--dp-inference: {policy_dir} samples with {policy.config.sampler!r}, not DDPM")
-        policy.config.ddpm = dataclasses.replace(policy.config.ddpm, inference=dp_inference)
-    execution = execution or ChunkOptions()
-    if execution.execute_points is not None:
-        set_execute_points(policy, execution.execute_points, str(policy_dir))
-    chunk_options = execution.module_kwargs()
-    try:
-        ChunkPolicy(policy=policy, **chunk_options)
-    except ValueError as e:
-        raise UserError(f"eval: {e}") from None
+    chunk_options = _configure_sampling(policy, policy_dir, dp_inference, execution or ChunkOptions())
     ta = policy.config.action_horizon
     method = method_label(export_cfg, mode)
     run = Path(out) if out else Path("results") / f"{keys.task_slug(task)}_{method}"
@@ -425,17 +414,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     wall = time.perf_counter() - t0
     n_envs = min(workers, trials)
 
-    rows = []
-    for i, ep in enumerate(episodes):
-        row, tr, frames = episode_record(ep, mode, task)
-        rows.append(row)
-        write_traces(run / "traces" / f"ep_{row['seed']}.npz", keys.PHYSICS_DT, force=tr[keys.TRACE_FORCE],
-                     force_d=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], pos_d=tr[keys.TRACE_POS_DESIRED],
-                     pos_cmd=tr[keys.TRACE_POS_CMD], fingers_cmd_10hz=tr[FINGERS_CMD_10HZ],
-                     fingers_10hz=tr[FINGERS_10HZ])
-        if video and i < n_envs and frames is not None:
-            _write_mp4(run / "videos" / f"ep_{row['seed']}.mp4", frames)
-    write_episodes_csv(run / "episodes.csv", rows)
+    rows = _write_episodes(run, episodes, mode, task, n_videos=n_envs if video else 0)
     summary = summarize(rows)
     summary.update({"task": task, "method": method, "mode": mode, "wall_s": round(wall, 1)})
     atomic_write_json(run / "summary.json", summary)
@@ -445,7 +424,8 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         "commit": _git_commit(),
         "episode_seconds": probe_seconds(task) if max_seconds is None else max_seconds,
         "wall_s": round(wall, 1), "action_horizon": ta, "backend": backend, **report,
-        "execution": {"execute_points": ta, "export_action_horizon": export_cfg.get("policy_config", {}).get("action_horizon"), **chunk_options},
+        "execution": {"execute_points": ta,
+                      "export_action_horizon": export_cfg.get("policy_config", {}).get("action_horizon"), **chunk_options},
         "admittance": admittance, "admittance_overrides": dict(admittance_overrides or {}),
         "sampler": {"kind": policy.config.sampler, "num_steps": num_steps,
                     "ddpm": dataclasses.asdict(policy.config.ddpm)},
@@ -455,6 +435,41 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         else "wall time of one forward pass on a Ray worker (its own env's observation)",
         "policy_config": export_cfg, "torch": torch.__version__})
     return summary
+
+
+def _configure_sampling(policy, policy_dir: Path, dp_inference: str | None, execution: ChunkOptions) -> dict:
+    """Set ``policy``'s DDPM inference (``dp_inference``) and executed points (``execution.execute_points``) in
+    place and return the ChunkPolicy keyword arguments of ``execution``, checked by building one (a bad option
+    is the user's one-line error, before any episode)."""
+    if dp_inference is not None:
+        if policy.config.sampler != "ddpm":
+            raise UserError(f"--dp-inference: {policy_dir} samples with {policy.config.sampler!r}, not DDPM")
+        policy.config.ddpm = dataclasses.replace(policy.config.ddpm, inference=dp_inference)
+    if execution.execute_points is not None:
+        set_execute_points(policy, execution.execute_points, str(policy_dir))
+    chunk_options = execution.module_kwargs()
+    try:
+        ChunkPolicy(policy=policy, **chunk_options)
+    except ValueError as e:
+        raise UserError(f"eval: {e}") from None
+    return chunk_options
+
+
+def _write_episodes(run: Path, episodes: list, mode: str, task: str, n_videos: int) -> list[dict]:
+    """Write each episode's 500 Hz traces (``traces/ep_<seed>.npz``), an mp4 of the first ``n_videos`` that have
+    frames, and ``episodes.csv``; return the per-episode rows."""
+    rows = []
+    for i, ep in enumerate(episodes):
+        row, tr, frames = episode_record(ep, mode, task)
+        rows.append(row)
+        write_traces(run / "traces" / f"ep_{row['seed']}.npz", keys.PHYSICS_DT, force=tr[keys.TRACE_FORCE],
+                     force_d=tr[keys.TRACE_FORCE_DESIRED], pos=tr[keys.TRACE_POS], pos_d=tr[keys.TRACE_POS_DESIRED],
+                     pos_cmd=tr[keys.TRACE_POS_CMD], fingers_cmd_10hz=tr[FINGERS_CMD_10HZ],
+                     fingers_10hz=tr[FINGERS_10HZ])
+        if i < n_videos and frames is not None:
+            _write_mp4(run / "videos" / f"ep_{row['seed']}.mp4", frames)
+    write_episodes_csv(run / "episodes.csv", rows)
+    return rows
 
 
 def effective_admittance(task: str, overrides: Mapping[str, Any] | None) -> dict:
