@@ -161,7 +161,8 @@ def versus_demo(pol: dict, demo: dict, task: str) -> dict:
             # in keys.FINGER_JOINTS order and as each finger's mean
             "reached_signed_mm": signed(pol["after_pos"], demo["after_pos"]) * 1e3,
             "finger_target_signed_rad": fingers,
-            "finger_target_signed_by_finger_rad": dict(zip(keys.FINGERTIPS, fingers.reshape(len(keys.FINGERTIPS), -1).mean(1))),
+            "finger_target_signed_by_finger_rad": dict(zip(keys.FINGERTIPS,
+                                                           fingers.reshape(len(keys.FINGERTIPS), -1).mean(1))),
             "policy_fd_mean_n": pol["points"][ps][:, keys.ACTION_FORCE].mean(0),
             "demo_fd_mean_n": demo["points"][ds][:, keys.ACTION_FORCE].mean(0)}
 

@@ -143,9 +143,13 @@ class ChunkPolicy(TensorDictModuleBase):
                  pos_offset_m=None):
         super().__init__()
         c = policy.config
-        self.pos_offset = None if pos_offset_m is None else torch.as_tensor(pos_offset_m, dtype=torch.float64)
-        if self.pos_offset is not None and (self.pos_offset.shape != (3,) or not torch.isfinite(self.pos_offset).all()):
-            raise ValueError(f"pos_offset_m must be 3 finite numbers (m, world frame), got {pos_offset_m!r}")
+        self.pos_offset = None     # (28,) the action's offset: pos_offset_m on p_d, 0 elsewhere
+        if pos_offset_m is not None:
+            d = torch.as_tensor(pos_offset_m, dtype=torch.float64)
+            if d.shape != (3,) or not torch.isfinite(d).all():
+                raise ValueError(f"pos_offset_m must be 3 finite numbers (m, world frame), got {pos_offset_m!r}")
+            self.pos_offset = torch.zeros(keys.ACTION_DIM, dtype=torch.float64)
+            self.pos_offset[keys.ACTION_POS] = d
         if isinstance(samples_per_chunk, bool) or int(samples_per_chunk) != samples_per_chunk or \
                 samples_per_chunk < 1 or (samples_per_chunk > 1 and warm_start is not None):
             raise ValueError(f"samples_per_chunk must be an int >= 1 and not combined with warm_start, got "
@@ -212,9 +216,8 @@ class ChunkPolicy(TensorDictModuleBase):
             action = self._ensemble(chunk.to(torch.float64).cpu(), fresh)
         if self.finger_alpha is not None:
             action = self._lowpass_fingers(action, fresh)
-        if self.pos_offset is not None:
-            action = action.clone()
-            action[..., keys.ACTION_POS] += self.pos_offset                              # (B, Ta, 3) m, world
+        if self.pos_offset is not None:   # out of place: ``action`` may view the kept chunk
+            action = action + self.pos_offset                                          # (B, Ta, 28), p_d m, world
         lat = torch.full((action.shape[0], 1), latency, dtype=torch.float64)
         td.set("action", action if batched else action[0])
         td.set(LATENCY, lat if batched else lat[0])
