@@ -170,7 +170,7 @@ def _eval_cells(args: argparse.Namespace) -> list[tuple[str, Path, str, Path | N
             raise UserError("eval: give --policy EXPORT for one --task, or --study ROOT --method M[,M...] for "
                             "several tasks and methods")
         return [(tasks[0], Path(args.policy), args.mode, Path(args.out) if args.out else None)]
-    from admitdiff.pipeline import EVALS
+    from admitdiff.presets import EVALS
 
     if args.policy is not None or args.study is None:
         raise UserError("eval: --method takes the exports from a study folder (--study ROOT, as `admitdiff demo` "
@@ -445,7 +445,7 @@ def _add_dataset_command(sub) -> None:
 
 
 def _add_demo_command(sub) -> None:
-    from admitdiff.pipeline import PRESETS  # light: imports only admitdiff.keys at module level
+    from admitdiff.presets import PRESETS  # light: imports only admitdiff.keys at module level
 
     dm = _sub(sub, "demo", "the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
     dm.add_argument("--preset", choices=sorted(PRESETS), default="demo",

@@ -19,155 +19,15 @@ Methods (the paper's Table II rows):
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from admitdiff import keys
 from admitdiff.errors import UserError
+from admitdiff.presets import (CURVE_TEACHERS, DRAWER_EXECUTION, EVALS, PRESETS, TRAININGS,  # noqa: F401
+                               VISION_CPU_ENCODER, Preset)  # (re-exported: the study's names, one place)
 from admitdiff.progress import Stage, StudyProgress, quiet_third_party, stage_weight
-
-# training runs: name -> (experiment file suffix, needs force obs, teacher run it distills from)
-TRAININGS = {
-    "admitdiff_teacher": ("admitdiff_teacher", None),
-    "admitdiff_student": ("admitdiff_student", "admitdiff_teacher"),
-    "dp": ("dp", None),
-    "cp_teacher": ("cp_teacher", None),
-    "cp_student": ("cp_student", "cp_teacher"),
-}
-# the teachers whose intermediate checkpoints the budget curve distils (success against teacher steps)
-CURVE_TEACHERS = ("admitdiff_teacher", "cp_teacher")
-# evaluation cells: method -> (training run whose export is evaluated, execution mode)
-EVALS = {
-    "dp": ("dp", "position"),
-    "cp": ("cp_student", "position"),
-    "admitdiff_wo_fc": ("admitdiff_student", "position"),
-    "admitdiff": ("admitdiff_student", "admittance"),
-}
-
-
-# The CPU presets' image encoder (tools/bench_train.py --sections encoders, docs/results.md "Choosing the CPU image
-# encoder"): a 3-stage ResNet of one BasicBlock per stage, widths 16-32-64 (86k parameters per camera, ResNet-18
-# has 11.2M), on the 84 px crops of the 96 px images, spatial-softmax head. One teacher training step at batch 64
-# with the drawer's camera: 4.7 ms per sample vs 45.3 for ResNet-18 on this 2-core CPU (9.6x, one run).
-VISION_CPU_ENCODER = {"widths": (16, 32, 64), "blocks": (1, 1, 1)}
-
-
-@dataclass
-class Preset:
-    """How much of everything a study does. ``demo`` was sized for ~20 minutes on a 2-core CPU (low-dim; from cameras it
-    takes ~55, docs/results.md); ``full`` is the paper's
-    protocol scaled to what the policy needs (50 demonstrations, 20 trials)."""
-
-    name: str
-    episodes: int = 50               # demonstrations per task
-    trials: int = 20                 # evaluation episodes per method on the development seeds
-    test_trials: int = 50            # ... on the held-out test seeds (the final tables: Wilson ~ +-13 points)
-    # DP's sampler at evaluation: its training's 100-step ancestral DDPM. Deterministic DDIM in 16 steps (as
-    # Diffusion Policy samples on its real robots, `admitdiff eval --dp-inference ddim --num-steps 16`) cost the
-    # same door network 26 of 50 held-out successes (10 vs 36; docs/results.md, "DP's sampler"), so the tables
-    # give DP the sampler it was trained for, at 2.2x the evaluation time
-    dp_inference: str = "ancestral"
-    dp_num_steps: int = 100
-    # how every method's chunks are executed (issue 23; the same for all methods, so the tables compare
-    # policies, not execution): the first ``execute_points`` points of each chunk (None: all Ta), and ACT's
-    # temporal ensembling with decay ``ensemble`` (None: off). Both None is the paper's execution (the `full`
-    # preset). The CPU presets execute 3 points and ensemble (m = 0.01, ACT's): on the drawer, three AdmitDiff
-    # students (the long budget's, and two of the demo budget) went from 20, 9, 13 to 20, 19, 17 successes of
-    # 20 with 3-5x less chatter (docs/results.md, issue 23)
-    execute_points: int | None = 3
-    ensemble: float | None = 0.01
-    workers: int = 2                 # collection and evaluation processes
-    # DP's evaluation cell only (None: ``workers``): its 100-step sampler makes the cell network-bound, and one
-    # batched forward pass over more envs costs little more (8 envs on the 2 cores ran 1.56x the episodes per
-    # minute of 2: docs/bench/issue18/dp_workers_insertion.json). An episode's world seed and sampler noise do
-    # not depend on the worker count (``rollout.run_episodes``). Local backend only; ``--workers`` sets every cell's
-    dp_workers: int | None = None
-    steps: dict[str, int] = field(default_factory=lambda: {"admitdiff_teacher": 3000, "admitdiff_student": 1500,
-                                                           "dp": 3000, "cp_teacher": 3000, "cp_student": 1500})
-    batch_size: int = 128
-    # observations: False (the main setting, issue 19) = the task's cameras + proprioception (+ the wrench for
-    # AdmitDiff), no simulator object state; True = object state instead of images (the cheaper option)
-    low_dim: bool = True
-    # image encoder overrides (EncoderConfig fields) of the vision setting; {} = the paper's ResNet-18
-    vision_encoder: dict = field(default_factory=lambda: dict(VISION_CPU_ENCODER))
-    unet_down_dims: tuple[int, ...] = (64, 128, 256)
-    lowdim_hidden_dim: int = 128
-    lowdim_feature_dim: int = 64
-    warmup_steps: int = 100
-    lr: float = 3e-4
-    logger: str = "wandb"            # wandb (offline) | csv | tensorboard
-    # intermediate sigmas of the students' sampling chain (CTMConfig.sample_sigmas); () = the paper's one step
-    student_sample_sigmas: tuple[float, ...] = ()
-    # keep the teachers' checkpoint every this many steps (<run_dir>/checkpoints/step=N.ckpt; None: only the
-    # resume point): the budget curve distils and evaluates a student from each (``pipeline_curve``)
-    keep_teacher_every: int | None = None
-    # LightningCLI's seed_everything of every training run (weights' init, window sampling, noise draws): 0 is
-    # what every published training used; another value gives an independent training of the same preset, to
-    # see how much of a cell is the training's luck (two demo-preset students differed by 1.3x in chatter)
-    train_seed: int = 0
-
-    def with_workers(self, workers: int) -> "Preset":
-        """This preset with ``workers`` processes for collection and for every evaluation cell, DP's too (a
-        user's ``--workers``: their machine, not the CPU presets' DP batching)."""
-        return dataclasses.replace(self, workers=workers, dp_workers=None)
-
-    def trials_for(self, split: str) -> int:
-        """Evaluation episodes per cell on ``split``: ``test_trials`` on the held-out test seeds, else ``trials``."""
-        return self.test_trials if split == "test" else self.trials
-
-    def __post_init__(self) -> None:
-        for k in self.steps:
-            if k not in TRAININGS:
-                raise ValueError(f"Preset.steps: unknown training run {k!r}; choices are {list(TRAININGS)}")
-        if self.logger not in ("wandb", "csv", "tensorboard"):
-            raise ValueError(f"Preset.logger must be wandb, csv or tensorboard, got {self.logger!r}")
-        if self.episodes < 1 or self.trials < 1 or self.test_trials < 1 or self.workers < 1 or \
-                (self.dp_workers is not None and self.dp_workers < 1):
-            raise ValueError("Preset.episodes, trials, test_trials, workers and dp_workers must be >= 1")
-        if (self.execute_points is not None and self.execute_points < 1) or \
-                (self.ensemble is not None and not self.ensemble >= 0):
-            raise ValueError(f"Preset.execute_points must be >= 1 and ensemble >= 0 (or None), got "
-                             f"{self.execute_points!r}, {self.ensemble!r}")
-        if self.keep_teacher_every is not None and self.keep_teacher_every < 1:
-            raise ValueError(f"Preset.keep_teacher_every must be >= 1 or None, got {self.keep_teacher_every!r}")
-        if not isinstance(self.train_seed, int) or isinstance(self.train_seed, bool) or self.train_seed < 0:
-            raise ValueError(f"Preset.train_seed must be an integer >= 0, got {self.train_seed!r}")
-        if self.dp_inference not in ("ancestral", "ddim") or self.dp_num_steps < 1:
-            raise ValueError(f"Preset.dp_inference must be ancestral or ddim and dp_num_steps >= 1, got "
-                             f"{self.dp_inference!r}, {self.dp_num_steps}")
-
-
-PRESETS = {
-    # sized to ~20 min on a quiet 2-core CPU (per-stage timings are printed and written to the report)
-    # (measured: docs/results.md). Every method gets the same budget: 2000 steps for each teacher and DP, 400
-    # distillation steps for each student, lr 1e-3 (small networks, short cosine schedule). In 400 CTM steps
-    # the one-step jump gets from the teacher's sigma_max denoiser (14.7 mm mean position error on the
-    # training windows) to 9.2 mm; a two-step chain sigma_max -> 0.5 -> sigma_min reaches 6.3 mm (the
-    # 100-step teacher: 6.5 mm), and succeeds more often in closed loop (drawer, n = 10: AdmitDiff 10/10 vs
-    # 8/10, CP 10/10 vs 9/10), so both students (CP and AdmitDiff) sample with the two-step chain here;
-    # the full preset keeps the paper's single step.
-    "demo": Preset("demo", episodes=40, trials=10, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
-                   steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
-                          "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
-    "smoke": Preset("smoke", episodes=2, trials=2, test_trials=2, workers=1, dp_workers=2, batch_size=32,
-                    unet_down_dims=(16, 32), lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
-                    vision_encoder={"widths": (8, 16), "blocks": (1, 1), "num_keypoints": 8, "image_feature_dim": 16},
-                    steps={"admitdiff_teacher": 4, "admitdiff_student": 2, "dp": 4, "cp_teacher": 4,
-                           "cp_student": 2}),
-    "full": Preset("full", execute_points=None, ensemble=None, vision_encoder={}),
-}
-# the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget, the
-# paper's protocol of 50 demonstrations and 20 trials per method; DP's cells on 8 envs (``Preset.dp_workers``)
-PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=50, trials=20, dp_workers=8,
-                                       steps=dict(PRESETS["demo"].steps))
-# the study with 3x the steps for every teacher and DP (students unchanged): on insertion the AdmitDiff teacher at
-# 6000 steps took its student from 0 to 40 % (docs/results.md); ~30 min of training per task on 2 cores
-PRESETS["long"] = dataclasses.replace(PRESETS["study"], name="long",
-                                      steps={**PRESETS["study"].steps, "admitdiff_teacher": 6000, "dp": 6000,
-                                             "cp_teacher": 6000}, keep_teacher_every=2000)
 
 
 def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: Path, runs_root: Path,
@@ -233,13 +93,46 @@ def _resume_args(run_dir: Path) -> list[str]:
     return ["--ckpt_path", "last"] if last_checkpoint(run_dir) is not None else []
 
 
-def _results_complete(path: Path, trials: int, split: str = "dev") -> bool:
+def _results_complete(path: Path, trials: int, split: str = "dev", execution: tuple | None = None) -> bool:
     """A results folder with at least ``trials`` episodes of the evaluation split ``split`` (results written
-    before splits existed count as ``dev``)."""
+    before splits existed count as ``dev``), run with ``execution`` (``Preset.execution_for``'s pair; None:
+    not checked)."""
+    return cell_mismatch(path, trials, split, execution) is None
+
+
+def _numbers(x):
+    """``x`` as JSON would carry it, every int a float (meta.json's 3000 and the preset's 3000.0 are one value)."""
+    if isinstance(x, dict):
+        return {k: _numbers(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_numbers(v) for v in x]
+    return float(x) if isinstance(x, int) and not isinstance(x, bool) else x
+
+
+def cell_mismatch(path: Path, trials: int, split: str, execution: tuple | None = None) -> str | None:
+    """Why the results folder ``path`` is not the cell a study wants (None: it is): no results, fewer than
+    ``trials`` episodes, another split, or (``execution``: ``Preset.execution_for``'s (ChunkOptions, admittance
+    overrides)) chunks executed otherwise than meta.json's ``execution`` and ``admittance_overrides`` record."""
     s, m = path / "summary.json", path / "meta.json"
-    if not (s.is_file() and json.loads(s.read_text()).get("trials", 0) >= trials):
-        return False
-    return (json.loads(m.read_text()).get("split", "dev") if m.is_file() else "dev") == split
+    if not s.is_file():
+        return "no results"
+    have = json.loads(s.read_text()).get("trials", 0)
+    if have < trials:
+        return f"{have} of {trials} trials"
+    meta = json.loads(m.read_text()) if m.is_file() else {}
+    if meta.get("split", "dev") != split:
+        return f"the {meta.get('split', 'dev')} split, not {split}"
+    if execution is None:
+        return None
+    options, admittance = execution
+    ran = dict(meta.get("execution", {}))
+    ta = ran.pop("export_action_horizon", None)
+    want = {"execute_points": options.execute_points or ta, **options.module_kwargs()}
+    if _numbers(ran) != _numbers(want):
+        return f"execution {ran}, not the preset's {want}"
+    if _numbers(meta.get("admittance_overrides", {})) != _numbers(admittance):
+        return f"admittance overrides {meta.get('admittance_overrides', {})}, not the preset's {admittance}"
+    return None
 
 
 STAGES = ("collect", "train", "eval", "curve")
@@ -299,7 +192,7 @@ def _pending(tasks: list[str], preset: Preset, root: Path, results: Path, stages
                 todo.append((Stage(f"[{task}] training {run} ({preset.steps[run]} steps)", w), "train", task, run))
         trials = preset.trials_for(split)
         for method, (_, mode) in ((m, EVALS[m]) for m in EVALS if m in methods) if "eval" in stages else ():
-            if not _results_complete(results / f"{slug}_{method}", trials, split):
+            if not _results_complete(results / f"{slug}_{method}", trials, split, preset.execution_for(task, method)):
                 w = stage_weight("eval", n=trials, workers=preset.workers, method=method)
                 todo.append((Stage(f"[{task}] evaluating {method} ({trials} trials, {split} split, {mode} mode)", w),
                              "eval", task, method))
@@ -340,7 +233,8 @@ def _curve_pending(task: str, preset: Preset, root: Path, curve: Path, methods, 
                 w = stage_weight("train", n=preset.steps[student], method=student)
                 todo.append((Stage(f"[{task}] curve: {student} from the teacher at {n} steps", w), "curve_train",
                              task, f"{method}@{n}"))
-            if not _results_complete(curve / curve_cell(task, method, n), trials, split):
+            if not _results_complete(curve / curve_cell(task, method, n), trials, split,
+                                     preset.execution_for(task, method)):
                 w = stage_weight("eval", n=trials, workers=preset.workers, method=method)
                 todo.append((Stage(f"[{task}] curve: evaluating {method} at {n} teacher steps", w), "curve_eval",
                              task, f"{method}@{n}"))
@@ -370,7 +264,7 @@ def _run_curve_stage(kind: str, task: str, name: str, preset: Preset, root: Path
         log(f"[{task}] curve: {run_dir} has no export, {name} not evaluated")
         return False
     _evaluate_cell(task, method, run_dir / "export", preset, curve / curve_cell(task, method, n), quiet, backend,
-                   address, split)
+                   address, split, log)
     return True
 
 
@@ -418,31 +312,47 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
     else:
         run = EVALS[name][0]
         out = results / f"{keys.task_slug(task)}_{name}"
-        if _results_complete(out, preset.trials_for(split), split):   # finished since the stages were planned
+        if _results_complete(out, preset.trials_for(split), split, preset.execution_for(task, name)):  # since planned
             log(f"[{task}] {name}: {out} is complete already, not evaluated again")
             return True
         if not _has_export(runs_root / run):  # only without the train stage
             log(f"[{task}] not evaluating {name}: {runs_root / run} has no export (train it first)")
             return False
-        _evaluate_cell(task, name, runs_root / run / "export", preset, out, quiet, backend, address, split)
+        _evaluate_cell(task, name, runs_root / run / "export", preset, out, quiet, backend, address, split, log)
     return True
 
 
 def _evaluate_cell(task: str, method: str, export: Path, preset: Preset, out: Path, quiet: bool, backend: str,
-                   address: str | None, split: str) -> None:
-    """Evaluate one cell the study's way: the preset's trials and execution for every method, DP's sampler."""
-    from admitdiff.evaluation.policy_module import ChunkOptions
+                   address: str | None, split: str, log=print) -> None:
+    """Evaluate one cell the study's way: the preset's trials and execution (``Preset.execution_for``), DP's
+    sampler. A finished cell already in ``out`` that is not that (another split, execution or fewer trials) is
+    moved aside first (:func:`set_aside`), never overwritten."""
     from admitdiff.evaluation.rollout import evaluate
 
     options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if method == "dp" else {}
-    # every method alike: the preset's execution
-    options.update(execution=ChunkOptions(execute_points=preset.execute_points, ensemble=preset.ensemble))
+    execution, admittance = preset.execution_for(task, method)
+    if (out / "summary.json").is_file():
+        why = cell_mismatch(out, preset.trials_for(split), split, (execution, admittance))
+        log(f"[{task}] {method}: {out} holds {why}; moved to {set_aside(out)}, evaluating the preset's cell")
+    options.update(execution=execution, admittance_overrides=admittance)
     # DP's own count batches its forward passes over local envs (a Ray worker runs its own policy copy)
     dp_own = method == "dp" and backend == "local" and preset.dp_workers
     workers = preset.dp_workers if dp_own else preset.workers
     evaluate(task, export, mode=EVALS[method][1], workers=workers, device="auto",
              trials=preset.trials_for(split), out=out, video=not keys.is_robosuite(task),
              progress=not quiet, backend=backend, address=address, split=split, **options)
+
+
+def set_aside(cell: Path) -> Path:
+    """Move the results folder ``cell`` to ``<its parent>_earlier/<name>`` (``-2``, ``-3``, ... if taken; beside the
+    results folder, never in it: the tables read every cell there) and return where it went."""
+    dest_dir = cell.parent.with_name(cell.parent.name + "_earlier")
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    dest, k = dest_dir / cell.name, 2
+    while dest.exists():
+        dest, k = dest_dir / f"{cell.name}-{k}", k + 1
+    cell.rename(dest)
+    return dest
 
 
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,

@@ -157,10 +157,10 @@ class NoisyPolicy(OffsetPolicy):
     """Every chunk point is MU + SIG n, n ~ N(0, 1) from the given generator(s) (``models.rng``): one
     observation's chunks spread by SIG, their mean MU."""
 
-    def predict_chunk(self, window, generator=None, num_steps=None):
+    def predict_chunk(self, window, generator=None, num_steps=None, samples=1):
         from admitdiff.models import rng
 
-        b = window[keys.EE_POS].shape[0]
+        b = window[keys.EE_POS].shape[0] * samples
         self.rows_seen = b
         return MU + SIG * rng.randn((b, TP, keys.ACTION_DIM), generator, device="cpu", dtype=torch.float64)
 
@@ -248,3 +248,50 @@ def test_pos_offset_shifts_every_executed_p_d_and_nothing_else():
     for bad in ((0.0, 0.0), (0.0, float("nan"), 0.0)):
         with pytest.raises(ValueError, match="pos_offset_m"):
             ChunkPolicy(policy=OffsetPolicy(), pos_offset_m=bad)
+
+
+@pytest.mark.parametrize("sampler", ["teacher", "student"])
+@pytest.mark.parametrize("camera", [False, True])
+def test_k_samples_encode_each_observation_once_and_equal_k_repeated_rows(sampler, camera):
+    """``predict_chunk(window, samples=K)`` encodes each observation once and samples K chunks from it: the chunks
+    of the window with each row repeated K times (each encoded anew), row b's K draws from its own generator;
+    the encoder runs on B windows, not B K. Low-dimensional: bit for bit; with a camera the convolutions of a
+    batch of B and of B K round differently in float32 (here up to ~1e-5 m), so to 1e-4."""
+    import dataclasses
+
+    from admitdiff.models.config import EncoderConfig
+    from admitdiff.models.policy import AdmitDiffPolicy
+    from tests.policy_helpers import tiny_drawer_policy, tiny_drawer_stats
+
+    cfg = tiny_drawer_policy(ta=4, sampler=sampler).config
+    if camera:
+        cfg = dataclasses.replace(cfg, cameras=("global",), object_state_dim=0, encoder=EncoderConfig(
+            widths=(8, 16), blocks=(1, 1), num_keypoints=8, image_feature_dim=16, lowdim_hidden_dim=16,
+            lowdim_feature_dim=8))
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        policy = AdmitDiffPolicy(cfg).eval()
+    stats = tiny_drawer_stats(cfg)
+    for cam in cfg.camera_keys:
+        stats[f"{cam}.mean"], stats[f"{cam}.std"] = torch.full((3,), 0.5), torch.full((3,), 0.25)
+    policy.set_stats(stats)
+    b, k, to = 3, 4, cfg.obs_horizon
+    g = torch.Generator().manual_seed(5)
+    window = {key: torch.randn(b, to, dims[0], generator=g, dtype=torch.float64)
+              for key, dims in cfg.obs_spec().items() if key not in cfg.camera_keys}
+    for cam in cfg.camera_keys:
+        window[cam] = torch.randint(0, 256, (b, to, *cfg.encoder.image_shape), generator=g, dtype=torch.uint8)
+
+    def gens():   # as ChunkPolicy passes them: each row's own generator, K times over
+        return [g for g in (torch.Generator().manual_seed(s) for s in (11, 13, 15)) for _ in range(k)]
+
+    seen = []
+    hook = policy.net.encoder.register_forward_hook(lambda m, i, o: seen.append(o.shape[0]))
+    once = policy.predict_chunk(window, gens(), samples=k)                      # (B K, Tp, 28)
+    repeated = policy.predict_chunk({key: v.repeat_interleave(k, dim=0) for key, v in window.items()}, gens())
+    hook.remove()
+    assert seen == [b, b * k] and once.shape == (b * k, cfg.pred_horizon, keys.ACTION_DIM)
+    assert torch.allclose(once, repeated, rtol=0, atol=1e-4) if camera else torch.equal(once, repeated)
+    assert not torch.allclose(once[0], once[1])                                 # K different draws of a row
+    with pytest.raises(ValueError, match="warm start"):
+        policy.predict_chunk(window, gens(), samples=k, init_chunk=once[::k], init_sigma=0.5)

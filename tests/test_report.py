@@ -231,7 +231,7 @@ def test_cells_table_notes_each_execution_option(tmp_path):
         "admittance": {"mass": 6.0, "damping": [550, 100, 100], "feedforward_cutoff_hz": 0.5}})
     table = cells_table(*find_runs([res])).split("The steady pull")[0]
     row = next(line for line in table.splitlines() if line.startswith("| b_options |"))
-    assert "| 3 / 0.01 / off, tapered, mean of 64 samples, v_d low-passed at 0.5 Hz, p_d offset +0 / +0 / -2.1 mm |" \
-        in row
+    assert "| 3 / 0.01 / off, tapered, mean of 64 samples, v_d low-passed at 0.5 Hz, B 550 / 100 / 100 N s/m, " \
+        "p_d offset +0 / +0 / -2.1 mm |" in row
     plain = next(line for line in table.splitlines() if line.startswith("| a_plain |"))
     assert "low-passed" not in plain and "tapered" not in plain

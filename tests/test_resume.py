@@ -158,7 +158,8 @@ def test_an_evaluation_finished_after_the_plan_is_not_run_again(tmp_path):
     cell = res / "drawer_dp"
     cell.mkdir(parents=True)
     (cell / "summary.json").write_text(json.dumps({"trials": 2}))
-    (cell / "meta.json").write_text(json.dumps({"split": "test"}))
+    (cell / "meta.json").write_text(json.dumps({"split": "test", "admittance_overrides": {}, "execution": {
+        "execute_points": 3, "export_action_horizon": 8, "blend_points": 0, "ensemble": 0.01}}))  # smoke's
     before = sorted(p.name for p in cell.iterdir())
     assert _run_stage("eval", "drawer", "dp", PRESETS["smoke"], tmp_path, res, logs.append, True, split="test")
     assert "complete already" in logs[-1] and sorted(p.name for p in cell.iterdir()) == before

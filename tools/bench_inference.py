@@ -65,10 +65,10 @@ def main() -> None:
     ap.add_argument("--down-dims", default="256,512,1024", help="U-Net channels per level (paper: 256,512,1024)")
     ap.add_argument("--encoder", choices=["resnet18", "cpu"], default="resnet18",
                     help="vision: the paper's ResNet-18 per camera, or the CPU presets' encoder "
-                         "(admitdiff.pipeline.VISION_CPU_ENCODER)")
+                         "(admitdiff.presets.VISION_CPU_ENCODER)")
     args = ap.parse_args()
     from admitdiff.models import EncoderConfig
-    from admitdiff.pipeline import VISION_CPU_ENCODER
+    from admitdiff.presets import VISION_CPU_ENCODER
 
     encoder = EncoderConfig(**(VISION_CPU_ENCODER if args.encoder == "cpu" else {}))
     down_dims = tuple(int(x) for x in args.down_dims.split(","))

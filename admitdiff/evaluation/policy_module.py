@@ -229,9 +229,8 @@ class ChunkPolicy(TensorDictModuleBase):
         if k == 1:
             return self.policy.predict_chunk(window, gen, self.num_steps)
         rows = next(iter(window.values())).shape[0]
-        big = {key: v.repeat_interleave(k, dim=0) for key, v in window.items()}      # (B K, To, ...)
         gens = [g for g in gen for _ in range(k)] if isinstance(gen, list) else gen
-        chunks = self.policy.predict_chunk(big, gens, self.num_steps)               # (B K, Tp, 28)
+        chunks = self.policy.predict_chunk(window, gens, self.num_steps, samples=k)  # (B K, Tp, 28)
         return chunks.reshape(rows, k, *chunks.shape[1:]).mean(dim=1)
 
     def _warm_chunk(self, window: dict, gen, fresh: torch.Tensor) -> torch.Tensor:

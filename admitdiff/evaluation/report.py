@@ -472,8 +472,8 @@ def _execution_note(execution: dict, admittance: dict | None = None) -> str:
     """The execution options of a cell beyond points / ensemble / blend, each as ', ...': 'warm start sigma'
     (``eval --warm-start``), 'tapered' (``--ensemble-taper``), 'mean of K samples' (``--samples K``), 'fingers
     low-passed at f Hz' (``--finger-cutoff``), 'v_d low-passed at f Hz' (the admittance's
-    ``feedforward_cutoff_hz``, meta.json's ``admittance``), 'p_d offset x/y/z mm' (``--pos-offset``); '' for
-    none."""
+    ``feedforward_cutoff_hz``, meta.json's ``admittance``), 'B x / y / z N s/m' and 'K ...' where the admittance's
+    damping or stiffness is per axis, 'p_d offset x/y/z mm' (``--pos-offset``); '' for none."""
     notes = [f"warm start {execution['warm_start']:g}"] if execution.get("warm_start") is not None else []
     if execution.get("ensemble_taper"):
         notes.append("tapered")
@@ -483,6 +483,10 @@ def _execution_note(execution: dict, admittance: dict | None = None) -> str:
         notes.append(f"fingers low-passed at {execution['finger_cutoff_hz']:g} Hz")
     if (admittance or {}).get("feedforward_cutoff_hz") is not None:
         notes.append(f"v_d low-passed at {admittance['feedforward_cutoff_hz']:g} Hz")
+    for name, symbol, unit in (("damping", "B", "N s/m"), ("stiffness", "K", "N/m")):
+        gains = (admittance or {}).get(name)
+        if isinstance(gains, (list, tuple)):   # a scalar is the paper's one gain on every axis
+            notes.append(f"{symbol} " + " / ".join(f"{float(g):g}" for g in gains) + f" {unit}")
     if execution.get("pos_offset_m") is not None:
         notes.append("p_d offset " + " / ".join(f"{1000 * v:+g}" for v in execution["pos_offset_m"]) + " mm")
     return "".join(f", {n}" for n in notes)

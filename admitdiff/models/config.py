@@ -74,7 +74,7 @@ class EncoderConfig:
         crop_shape: (h, w) of the random crop in training (Diffusion Policy's augmentation), center crop in eval.
         widths, blocks: channels and BasicBlocks per ResNet stage; (64, 128, 256, 512) x (2, 2, 2, 2) is the
             paper's ResNet-18 (the default and the ``full`` preset). The CPU presets use a narrower one
-            (``admitdiff.pipeline.VISION_CPU_ENCODER``, chosen by ``tools/bench_train.py --sections encoders``).
+            (``admitdiff.presets.VISION_CPU_ENCODER``, chosen by ``tools/bench_train.py --sections encoders``).
         pool: ``avg`` (global average pooling, widths[-1] features) or ``spatial_softmax`` (Diffusion Policy's
             keypoint head: ``num_keypoints`` (x, y) expectations, then a linear layer to ``image_feature_dim``).
         lowdim_hidden_dim, lowdim_feature_dim: the low-dim MLP's hidden and output widths.

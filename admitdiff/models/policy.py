@@ -275,11 +275,16 @@ class AdmitDiffPolicy(nn.Module):
     @torch.no_grad()
     def predict_chunk(self, obs_window: Mapping[str, Tensor], generator: rng.Generator = None,
                       num_steps: int | None = None, init_chunk: Tensor | None = None,
-                      init_sigma: float | None = None) -> Tensor:
+                      init_sigma: float | None = None, samples: int = 1) -> Tensor:
         """Observation window (keys (B, To, ...)) -> action chunk (B, Tp, 28), SI units, keys.py layout.
-        ``init_chunk`` (B, Tp, 28) SI, with ``init_sigma``: :meth:`sample`'s warm start."""
-        nobs = self.prepare_obs(obs_window, generator)
-        cond = self.net.encoder(nobs)
+        ``init_chunk`` (B, Tp, 28) SI, with ``init_sigma``: :meth:`sample`'s warm start. ``samples`` K > 1:
+        (B K, Tp, 28), K chunks of each row (rows b K .. b K + K - 1; a per-row ``generator`` list then has B K
+        entries), the observations encoded once (the same as encoding each row K times: eval mode crops at
+        the center, the encoder is deterministic)."""
+        if samples > 1 and init_chunk is not None:
+            raise ValueError("predict_chunk: samples > 1 does not combine with a warm start (init_chunk)")
+        crop_gen = generator[::samples] if isinstance(generator, list) else generator   # one per row
+        cond = self.net.encoder(self.prepare_obs(obs_window, crop_gen)).repeat_interleave(samples, dim=0)  # (B K, G)
         init = None
         if init_chunk is not None:
             init = self.normalizer.normalize(keys.ACTION, init_chunk[..., :self.config.action_dim].to(cond))
