@@ -332,39 +332,9 @@ def _add_sim_commands(sub) -> None:
     tg.set_defaults(func=_cmd_tune_gains)
 
 
-def _add_eval_commands(sub) -> None:
-    ev = _sub(sub, "eval", "evaluate an exported policy in sim through a TorchRL collector")
-    ev.add_argument("--task", required=True, type=_names(ALL_TASK_NAMES), metavar="TASK[,TASK...]",
-                    help=f"the task, or several with --method (choices: {', '.join(ALL_TASK_NAMES)}; robosuite:door, "
-                         "robosuite:wipe: robosuite's own tasks, low-dimensional policies)")
-    ev.add_argument("--policy", default=None, help="export folder (model.safetensors + config.json)")
-    ev.add_argument("--study", default=None, help="with --method: a study folder (`admitdiff demo --out`, "
-                    "tools/reproduce.py): the exports are <study>/runs/<task>/<run>/export")
-    ev.add_argument("--method", type=_names(), default=None, metavar="M[,M...]",
-                    help="evaluate these methods of --study on every --task (dp, cp, admitdiff_wo_fc, admitdiff), "
-                         "one results folder each: <out>/<task>_<method>")
-    ev.add_argument("--mode", choices=["admittance", "position"], default="admittance",
-                    help="with --policy: position = the paper's 'w/o FC' ablation for an AdmitDiff policy")
-    ev.add_argument("--trials", type=_count(1), default=20, help="evaluation episodes (per cell)")
-    ev.add_argument("--workers", type=_count(1), default=1,
-                    help="parallel envs: ParallelEnv processes (local) or Ray workers, one CPU each (ray)")
-    ev.add_argument("--backend", choices=["local", "ray"], default="local",
-                    help="local: a TorchRL collector over a ParallelEnv; ray: TorchRL's RayCollector on a Ray "
-                         "cluster (the same episodes for the same seeds)")
-    ev.add_argument("--device", default="cpu",
-                    help="where the policy runs: cpu, cuda or auto (the GPU if there is one) (batched inference on the GPU; the physics stays on the "
-                         "CPU workers)")
-    ev.add_argument("--address", default=None,
-                    help="with --backend ray: a running cluster ('auto' or HOST:PORT); default: start a local one")
-    ev.add_argument("--video", action="store_true", help="write global-camera mp4s of the first episode per env")
-    ev.add_argument("--seed", type=_count(0), default=0, help="evaluation seed (world seeds are drawn from it, >= 1e6)")
-    ev.add_argument("--split", choices=["dev", "test"], default="dev",
-                    help="the world seeds' set: dev (even seeds: anything you tune on) or test (odd seeds: final "
-                         "tables only; never look at them while developing)")
-    ev.add_argument("--seconds", type=_positive_float, default=None,
-                    help="episode time limit (s; default: the task's episode_seconds)")
-    ev.add_argument("--num-steps", type=_count(1), default=None,
-                    help="sampler steps of a teacher / DDPM policy (default: its export's)")
+def _add_execution_options(ev) -> None:
+    """``admitdiff eval``'s execution options (issue 23's ChunkOptions, the admittance overrides, DP's sampler);
+    each off by default: the paper's execution."""
     ev.add_argument("--execute-points", type=_count(1), default=None,
                     help="execute only the first N points of every chunk (To <= N <= the export's Ta), then predict "
                          "the next (issue 23; default: the export's Ta, the paper's execution)")
@@ -399,6 +369,42 @@ def _add_eval_commands(sub) -> None:
     ev.add_argument("--dp-inference", choices=["ancestral", "ddim"], default=None,
                     help="sample a DP (DDPM) export with DDPM's ancestral steps or deterministic DDIM (with "
                          "--num-steps, e.g. 16) instead of its export's setting")
+
+
+def _add_eval_commands(sub) -> None:
+    ev = _sub(sub, "eval", "evaluate an exported policy in sim through a TorchRL collector")
+    ev.add_argument("--task", required=True, type=_names(ALL_TASK_NAMES), metavar="TASK[,TASK...]",
+                    help=f"the task, or several with --method (choices: {', '.join(ALL_TASK_NAMES)}; robosuite:door, "
+                         "robosuite:wipe: robosuite's own tasks, low-dimensional policies)")
+    ev.add_argument("--policy", default=None, help="export folder (model.safetensors + config.json)")
+    ev.add_argument("--study", default=None, help="with --method: a study folder (`admitdiff demo --out`, "
+                    "tools/reproduce.py): the exports are <study>/runs/<task>/<run>/export")
+    ev.add_argument("--method", type=_names(), default=None, metavar="M[,M...]",
+                    help="evaluate these methods of --study on every --task (dp, cp, admitdiff_wo_fc, admitdiff), "
+                         "one results folder each: <out>/<task>_<method>")
+    ev.add_argument("--mode", choices=["admittance", "position"], default="admittance",
+                    help="with --policy: position = the paper's 'w/o FC' ablation for an AdmitDiff policy")
+    ev.add_argument("--trials", type=_count(1), default=20, help="evaluation episodes (per cell)")
+    ev.add_argument("--workers", type=_count(1), default=1,
+                    help="parallel envs: ParallelEnv processes (local) or Ray workers, one CPU each (ray)")
+    ev.add_argument("--backend", choices=["local", "ray"], default="local",
+                    help="local: a TorchRL collector over a ParallelEnv; ray: TorchRL's RayCollector on a Ray "
+                         "cluster (the same episodes for the same seeds)")
+    ev.add_argument("--device", default="cpu",
+                    help="where the policy runs: cpu, cuda or auto (the GPU if there is one) (batched inference on the GPU; the physics stays on the "
+                         "CPU workers)")
+    ev.add_argument("--address", default=None,
+                    help="with --backend ray: a running cluster ('auto' or HOST:PORT); default: start a local one")
+    ev.add_argument("--video", action="store_true", help="write global-camera mp4s of the first episode per env")
+    ev.add_argument("--seed", type=_count(0), default=0, help="evaluation seed (world seeds are drawn from it, >= 1e6)")
+    ev.add_argument("--split", choices=["dev", "test"], default="dev",
+                    help="the world seeds' set: dev (even seeds: anything you tune on) or test (odd seeds: final "
+                         "tables only; never look at them while developing)")
+    ev.add_argument("--seconds", type=_positive_float, default=None,
+                    help="episode time limit (s; default: the task's episode_seconds)")
+    ev.add_argument("--num-steps", type=_count(1), default=None,
+                    help="sampler steps of a teacher / DDPM policy (default: its export's)")
+    _add_execution_options(ev)
     ev.add_argument("--out", default=None, help="results folder (default: results/<task>_<method>, ':' as '_'); "
                     "with --method the folder of the cells' folders (default: results)")
     ev.add_argument("--log", choices=["wandb", "tensorboard", "csv", "none"], default="wandb",

@@ -28,11 +28,32 @@ from pathlib import Path
 
 
 def main() -> None:
+    from admitdiff.evaluation.published import published_name
+    from admitdiff.pipeline import PRESETS, run_study
+
+    ap = _parser()
+    args = ap.parse_args()
+    if args.check or args.regenerate:
+        sys.exit(check_or_regenerate(args.regenerate))
+    args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
+    name = published_name(args.results_md, args.preset, args.vision, args.split)
+    args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
+    if args.train_seed < 0:
+        ap.error(f"--train-seed must be >= 0, got {args.train_seed}")
+    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision, train_seed=args.train_seed)
+    if args.workers:
+        preset = preset.with_workers(args.workers)
+    t0 = time.perf_counter()
+    res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods),
+                    backend=args.backend, address=args.address, split=args.split)
+    _write_results(args, name, preset, res, time.perf_counter() - t0)
+    print(f"wrote {args.results_md}; report at {res['report']}")
+
+
+def _parser() -> argparse.ArgumentParser:
+    """The command line (``--check`` / ``--regenerate`` run nothing else)."""
     from admitdiff import keys
-    from admitdiff.evaluation.published import block, publish, published_name, shift_headings
-    from admitdiff.fileio import atomic_write_bytes
-    from admitdiff.evaluation.report import report_markdown
-    from admitdiff.pipeline import EVALS, PRESETS, STAGES, run_study
+    from admitdiff.pipeline import EVALS, PRESETS, STAGES
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("--tasks", nargs="+", default=list(keys.TASKS), choices=list(keys.ALL_TASKS),
@@ -67,21 +88,16 @@ def main() -> None:
                          "(docs/results/) and exit 1 on any difference; runs nothing else")
     ap.add_argument("--regenerate", action="store_true",
                     help="rewrite those table blocks from their files (after a deliberate change of the table code)")
-    args = ap.parse_args()
-    if args.check or args.regenerate:
-        sys.exit(check_or_regenerate(args.regenerate))
-    args.out = args.out or ("runs/study_vision" if args.vision else "runs/study")
-    name = published_name(args.results_md, args.preset, args.vision, args.split)
-    args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
-    if args.train_seed < 0:
-        ap.error(f"--train-seed must be >= 0, got {args.train_seed}")
-    preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision, train_seed=args.train_seed)
-    if args.workers:
-        preset = preset.with_workers(args.workers)
-    t0 = time.perf_counter()
-    res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods),
-                    backend=args.backend, address=args.address, split=args.split)
-    wall = time.perf_counter() - t0
+    return ap
+
+
+def _write_results(args, name: str, preset, res: dict, wall: float) -> None:
+    """The results file ``args.results_md``: provenance, preset, timings, the tables as generated blocks of the
+    cells published under docs/results/<name>, the report's plots and videos, the budget curve if any."""
+    from admitdiff.evaluation.published import block, publish, shift_headings
+    from admitdiff.evaluation.report import report_markdown
+    from admitdiff.fileio import atomic_write_bytes
+
     total = sum(res["all_timings"].values())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     # the plots and the first video of each cell, copied next to the results file, with links that work there
@@ -120,7 +136,6 @@ def main() -> None:
         if plot:
             md += [f"![Success against teacher steps]({Path(os.path.relpath(plot, results_md.parent)).as_posix()})", ""]
     atomic_write_bytes(results_md, "\n".join(md).encode())
-    print(f"wrote {args.results_md}; report at {res['report']}")
 
 
 def _cell_provenance(published: Path) -> list[str]:
