@@ -382,6 +382,28 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
     demo = cls(sim, np.random.default_rng([seed, DEMO_STREAM]), noise)
     obs = observation(td) if render else _without_images(observation(td))
     demo.start(obs, base.executor.last_point.copy())
+    rows, failure, obs = _demo_steps(env, sim, td, obs, demo, render, point_hook)
+    if not rows:
+        raise RuntimeError(f"{cls.__name__} produced no step")
+    steps = _stack_rows(rows)
+    success = bool(sim.success()) and failure is None
+    info = _summary(steps, cls)
+    info.update({"demonstrator": cls.__name__, "mode": mode, "failure": failure, "n_steps": len(steps[DEMO_PHASE]),
+                 "duration_s": len(steps[DEMO_PHASE]) * keys.POLICY_DT, "finished": demo.done,
+                 "admittance": adm.to_dict(), "noise": dataclasses.asdict(noise if noise is not None else DemoNoise()),
+                 "labels": LABEL_CONVENTION, "demo_notes": _plain(demo.notes),
+                 "final_object_state": _plain(obs[keys.OBJECT_STATE]), "mujoco_warnings": sim.check_warnings()})
+    meta = {"seed": seed, "success": success, "task": task_name, "rate_hz": 1.0 / keys.POLICY_DT,
+            "params": {k: float(v) for k, v in base.params.items()}, "info": info}
+    return EpisodeRecord(steps=steps, meta=meta)
+
+
+def _demo_steps(env, sim, td, obs: dict, demo, render: bool,
+                point_hook) -> tuple[dict[str, list], str | None, dict]:
+    """Step ``env`` with ``demo``'s points until it is done, the task fails or reports done, the wrist force
+    blows up, or the time runs out; returns (the per-step rows, the failure or None, the last observation)."""
+    base = env.base_env
+    adm = base.executor.config
     gains = np.concatenate([np.asarray(adm.mass), np.asarray(adm.damping), np.asarray(adm.stiffness)])
     rows: dict[str, list] = {}
     failure = None
@@ -409,19 +431,7 @@ def run_episode(task_name: str, seed: int, *, sim=None, render: bool = False, no
         obs, td = after, nxt
         if failure is not None or bool(nxt.get("done")):
             break
-    if not rows:
-        raise RuntimeError(f"{cls.__name__} produced no step")
-    steps = _stack_rows(rows)
-    success = bool(sim.success()) and failure is None
-    info = _summary(steps, cls)
-    info.update({"demonstrator": cls.__name__, "mode": mode, "failure": failure, "n_steps": len(steps[DEMO_PHASE]),
-                 "duration_s": len(steps[DEMO_PHASE]) * keys.POLICY_DT, "finished": demo.done,
-                 "admittance": adm.to_dict(), "noise": dataclasses.asdict(noise if noise is not None else DemoNoise()),
-                 "labels": LABEL_CONVENTION, "demo_notes": _plain(demo.notes),
-                 "final_object_state": _plain(obs[keys.OBJECT_STATE]), "mujoco_warnings": sim.check_warnings()})
-    meta = {"seed": seed, "success": success, "task": task_name, "rate_hz": 1.0 / keys.POLICY_DT,
-            "params": {k: float(v) for k, v in base.params.items()}, "info": info}
-    return EpisodeRecord(steps=steps, meta=meta)
+    return rows, failure, obs
 
 
 def _without_images(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
