@@ -223,19 +223,8 @@ class _Params(torch.nn.Module):
         return m, b, k, zeta
 
 
-def tune_gains(contact_model: ContactModel, traces: ControlTraces, init: AdmittanceConfig, steps: int = 100,
-               lr: float = 0.05, *, bounds: TuneBounds | None = None,
-               limits: bool = True) -> tuple[AdmittanceConfig, dict[str, object]]:
-    """Fit per-axis (M, B, K) minimising the closed-loop force-tracking RMSE (N) on ``traces``.
-
-    Returns the tuned config (``init`` with mass/damping/stiffness replaced) and a report: ``rmse_before``
-    (with ``init`` exactly as given), ``rmse_after``, ``loss_history``, per-axis ``zeta_contact``
-    (w.r.t. K + k_e, >= zeta_min by construction), ``zeta_free`` (w.r.t. K), ``omega_n``, and
-    ``init_projected`` (True when ``init`` lay outside the bounds and started from the nearest feasible point).
-    ``limits`` keeps the config's safety limits in the simulated loop. Without ``traces.v_d`` the desired
-    velocity is the forward difference of ``p_d`` (what the executor feeds: the slope of the interpolant).
-    Cost: one forward + backward pass through T controller steps per Adam step.
-    """
+def _check_tune_args(contact_model, traces, init, steps: int, lr: float) -> None:
+    """:func:`tune_gains`'s arguments checked (ValueError naming the bad one)."""
     if not isinstance(contact_model, ContactModel):
         raise ValueError(f"contact_model must be a ContactModel, got {type(contact_model).__name__}")
     if not isinstance(traces, ControlTraces):
@@ -244,21 +233,11 @@ def tune_gains(contact_model: ContactModel, traces: ControlTraces, init: Admitta
         raise ValueError(f"init must be an AdmittanceConfig, got {type(init).__name__}")
     if steps < 0 or not lr > 0:
         raise ValueError(f"steps must be >= 0 and lr > 0, got steps={steps}, lr={lr}")
-    bounds = bounds or TuneBounds()
-    f64 = lambda x: None if x is None else x.to(torch.float64)  # noqa: E731
-    p_d, force_d, v_d, a_d = f64(traces.p_d), f64(traces.force_d), f64(traces.v_d), f64(traces.a_d)
-    if v_d is None:  # the executor feeds the interpolant's slope as v_d; recover it from the 500 Hz samples
-        v_d = torch.cat((p_d[:, 1:] - p_d[:, :-1], p_d.new_zeros(p_d.shape[0], 1, 3)), dim=1) / init.dt
-    p0 = f64(traces.p0) if traces.p0 is not None else p_d[:, 0]
 
-    def simulate(m: Tensor | None = None, b: Tensor | None = None, k: Tensor | None = None) -> Tensor:
-        _, _, force, _ = rollout(init, p0, p_d, force_d, contact_model, v_d, a_d, mass=m, damping=b,
-                                 stiffness=k, limits=limits)
-        return force_rmse(force, force_d)
 
-    with torch.no_grad():
-        rmse_before = float(simulate())
-    params = _Params(init, np.asarray(contact_model.stiffness), bounds)
+def _descend(params: "_Params", simulate, steps: int, lr: float) -> list[float]:
+    """``steps`` Adam steps on ``simulate(m, b, k)`` (the RMSE, N); ``params`` left at the best iterate seen
+    (the last update is evaluated once more and kept only if it is better). Returns the loss history."""
     opt = torch.optim.Adam(params.parameters(), lr=lr)
     history: list[float] = []
     best = (math.inf, None)
@@ -274,12 +253,45 @@ def tune_gains(contact_model: ContactModel, traces: ControlTraces, init: Admitta
             best = (history[-1], {n: p.detach().clone() for n, p in params.named_parameters()})
         opt.step()
     with torch.no_grad():
-        if best[1] is not None:  # keep the best iterate, evaluated once more after the last update
+        if best[1] is not None:
             m, b, k, _ = params()
-            last = float(simulate(m, b, k))
-            if last > best[0]:
+            if float(simulate(m, b, k)) > best[0]:
                 for n, p in params.named_parameters():
                     p.copy_(best[1][n])
+    return history
+
+
+def tune_gains(contact_model: ContactModel, traces: ControlTraces, init: AdmittanceConfig, steps: int = 100,
+               lr: float = 0.05, *, bounds: TuneBounds | None = None,
+               limits: bool = True) -> tuple[AdmittanceConfig, dict[str, object]]:
+    """Fit per-axis (M, B, K) minimising the closed-loop force-tracking RMSE (N) on ``traces``.
+
+    Returns the tuned config (``init`` with mass/damping/stiffness replaced) and a report: ``rmse_before``
+    (with ``init`` exactly as given), ``rmse_after``, ``loss_history``, per-axis ``zeta_contact``
+    (w.r.t. K + k_e, >= zeta_min by construction), ``zeta_free`` (w.r.t. K), ``omega_n``, and
+    ``init_projected`` (True when ``init`` lay outside the bounds and started from the nearest feasible point).
+    ``limits`` keeps the config's safety limits in the simulated loop. Without ``traces.v_d`` the desired
+    velocity is the forward difference of ``p_d`` (what the executor feeds: the slope of the interpolant).
+    Cost: one forward + backward pass through T controller steps per Adam step.
+    """
+    _check_tune_args(contact_model, traces, init, steps, lr)
+    bounds = bounds or TuneBounds()
+    f64 = lambda x: None if x is None else x.to(torch.float64)  # noqa: E731
+    p_d, force_d, v_d, a_d = f64(traces.p_d), f64(traces.force_d), f64(traces.v_d), f64(traces.a_d)
+    if v_d is None:  # the executor feeds the interpolant's slope as v_d; recover it from the 500 Hz samples
+        v_d = torch.cat((p_d[:, 1:] - p_d[:, :-1], p_d.new_zeros(p_d.shape[0], 1, 3)), dim=1) / init.dt
+    p0 = f64(traces.p0) if traces.p0 is not None else p_d[:, 0]
+
+    def simulate(m: Tensor | None = None, b: Tensor | None = None, k: Tensor | None = None) -> Tensor:
+        _, _, force, _ = rollout(init, p0, p_d, force_d, contact_model, v_d, a_d, mass=m, damping=b,
+                                 stiffness=k, limits=limits)
+        return force_rmse(force, force_d)
+
+    with torch.no_grad():
+        rmse_before = float(simulate())
+    params = _Params(init, np.asarray(contact_model.stiffness), bounds)
+    history = _descend(params, simulate, steps, lr)
+    with torch.no_grad():
         m, b, k, zeta = params()
         rmse_after = float(simulate(m, b, k)) if steps else rmse_before
     if not steps:  # nothing tuned: hand back init unchanged
