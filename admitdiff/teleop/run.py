@@ -46,38 +46,17 @@ def _report_calibration(info: dict, out, seen: set) -> None:
         print(f"\nhand scale: {info['calibration']}", file=out, flush=True)
 
 
-def run_teleop(task: str, device: str, *, record: str | None = None, seed: int = 0, max_seconds: float | None = None,
-               haptics_port: str | None = None, images: bool = False, gauge: bool = True, stream=None) -> dict:
-    """Run one teleoperated episode; returns a summary (and the episode index when recorded)."""
+def _teleop_steps(env, td, session, sim, limit: float, out, haptics, haptics_port, gauge: bool):
+    """Step ``env`` with the operator's commands until they quit, the task is done or ``limit`` s pass; the
+    force gauge and a lost haptics port reported on ``out``. Returns (the per-step rows, the step count)."""
     import torch
 
-    from admitdiff.demos.base import demo_env, observation, step_label
-    from admitdiff.sim.tasks.base import TaskSim
-    from admitdiff.teleop.devices import open_device
-    from admitdiff.teleop.haptics import HapticsConfig, HapticsSender
-    from admitdiff.teleop.session import TeleopConfig, TeleopSession
+    from admitdiff.demos.base import observation, step_label
 
-    if task not in keys.TASKS:
-        raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
-    if device.startswith("replay:"):
-        dev = open_device("replay", path=device.split(":", 1)[1])
-    else:
-        dev = open_device(device)
-    haptics = HapticsSender(HapticsConfig(), port=haptics_port) if haptics_port else None
-    sim = TaskSim(task, render=images, cameras=None if images else ())
-    env = demo_env(sim, "admittance", max_seconds)   # the one execution path, one point per step
-    env.base_env.seed_next_episode(seed)
-    td = env.reset()
-    params = env.base_env.params
-    session = TeleopSession(dev, haptics=haptics, config=TeleopConfig(calibrate_scale=True))
     r = sim.robot
-    session.start(r.ee_pos().copy(), r.ee_quat().copy(), r.fingers())
-    limit = sim.time_limit if max_seconds is None else float(max_seconds)
-    out = stream or sys.stderr
     rows: dict[str, list] = {}
     obs = observation(td)
     steps, warned, seen = 0, False, set()
-    t0 = time.perf_counter()
     try:
         while steps * keys.POLICY_DT < limit:
             cmd = session.step(r.ee_pos().copy(), r.ee_quat().copy(), r.wrench()[:3], keys.POLICY_DT)
@@ -106,6 +85,40 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
     finally:
         if gauge:
             print(file=out)
+    return rows, steps
+
+
+def run_teleop(task: str, device: str, *, record: str | None = None, seed: int = 0, max_seconds: float | None = None,
+               haptics_port: str | None = None, images: bool = False, gauge: bool = True, stream=None) -> dict:
+    """Run one teleoperated episode; returns a summary (and the episode index when recorded)."""
+    import torch
+
+    from admitdiff.demos.base import demo_env
+    from admitdiff.sim.tasks.base import TaskSim
+    from admitdiff.teleop.devices import open_device
+    from admitdiff.teleop.haptics import HapticsConfig, HapticsSender
+    from admitdiff.teleop.session import TeleopConfig, TeleopSession
+
+    if task not in keys.TASKS:
+        raise ValueError(f"unknown task {task!r}; choices are {list(keys.TASKS)}")
+    if device.startswith("replay:"):
+        dev = open_device("replay", path=device.split(":", 1)[1])
+    else:
+        dev = open_device(device)
+    haptics = HapticsSender(HapticsConfig(), port=haptics_port) if haptics_port else None
+    sim = TaskSim(task, render=images, cameras=None if images else ())
+    env = demo_env(sim, "admittance", max_seconds)   # the one execution path, one point per step
+    env.base_env.seed_next_episode(seed)
+    td = env.reset()
+    params = env.base_env.params
+    session = TeleopSession(dev, haptics=haptics, config=TeleopConfig(calibrate_scale=True))
+    r = sim.robot
+    session.start(r.ee_pos().copy(), r.ee_quat().copy(), r.fingers())
+    limit = sim.time_limit if max_seconds is None else float(max_seconds)
+    t0 = time.perf_counter()
+    try:
+        rows, steps = _teleop_steps(env, td, session, sim, limit, stream or sys.stderr, haptics, haptics_port, gauge)
+    finally:
         session.close()
         if haptics is not None:
             haptics.close()
@@ -113,7 +126,6 @@ def run_teleop(task: str, device: str, *, record: str | None = None, seed: int =
     summary = {"task": task, "device": device, "seed": seed, "steps": steps, "success": bool(success),
                "wall_s": round(time.perf_counter() - t0, 2), "hand_scale": session.hand_scale}
     if record and steps:
-
         from admitdiff.data import EpisodeMeta, EpisodeStore
 
         store = EpisodeStore.open_or_create(record, task)
