@@ -52,8 +52,8 @@ class Preset:
     # give DP the sampler it was trained for, at 2.2x the evaluation time
     dp_inference: str = "ancestral"
     dp_num_steps: int = 100
-    # how every method's chunks are executed (issue 23; the same for all methods, so the tables compare
-    # policies, not execution): the first ``execute_points`` points of each chunk (None: all Ta), and ACT's
+    # how every method's chunks are executed (issue 23; the same for all methods, per-task options on top:
+    # ``task_execution``): the first ``execute_points`` points of each chunk (None: all Ta), and ACT's
     # temporal ensembling with decay ``ensemble`` (None: off). Both None is the paper's execution (the `full`
     # preset). The CPU presets execute 3 points and ensemble (m = 0.01, ACT's): on the drawer, three AdmitDiff
     # students (the long budget's, and two of the demo budget) went from 20, 9, 13 to 20, 19, 17 successes of
