@@ -25,8 +25,8 @@ from pathlib import Path
 
 from admitdiff import keys
 from admitdiff.errors import UserError
-from admitdiff.presets import (CURVE_TEACHERS, DRAWER_EXECUTION, EVALS, PRESETS, TRAININGS,  # noqa: F401
-                               VISION_CPU_ENCODER, Preset)  # (re-exported: the study's names, one place)
+from admitdiff.presets import (CURVE_TEACHERS, EVALS, PRESETS, TRAININGS, VISION_CPU_ENCODER,  # noqa: F401
+                               Preset)  # (re-exported: the study's names, one place)
 from admitdiff.progress import Stage, StudyProgress, quiet_third_party, stage_weight
 
 
@@ -325,14 +325,17 @@ def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, resu
 def _evaluate_cell(task: str, method: str, export: Path, preset: Preset, out: Path, quiet: bool, backend: str,
                    address: str | None, split: str, log=print) -> None:
     """Evaluate one cell the study's way: the preset's trials and execution (``Preset.execution_for``), DP's
-    sampler. A finished cell already in ``out`` that is not that (another split, execution or fewer trials) is
-    moved aside first (:func:`set_aside`), never overwritten."""
+    sampler. A finished cell already in ``out`` is left as it is if it is that (finished since the stages were
+    planned), else moved aside first (:func:`set_aside`), never overwritten."""
     from admitdiff.evaluation.rollout import evaluate
 
     options = dict(dp_inference=preset.dp_inference, num_steps=preset.dp_num_steps) if method == "dp" else {}
     execution, admittance = preset.execution_for(task, method)
     if (out / "summary.json").is_file():
         why = cell_mismatch(out, preset.trials_for(split), split, (execution, admittance))
+        if why is None:
+            log(f"[{task}] {method}: {out} is complete already, not evaluated again")
+            return
         log(f"[{task}] {method}: {out} holds {why}; moved to {set_aside(out)}, evaluating the preset's cell")
     options.update(execution=execution, admittance_overrides=admittance)
     # DP's own count batches its forward passes over local envs (a Ray worker runs its own policy copy)

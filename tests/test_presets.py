@@ -126,3 +126,17 @@ def test_a_study_runs_the_task_execution_and_sets_aside_a_cell_that_ran_another(
     again = json.loads((tmp_path / "results" / "drawer_admitdiff" / "meta.json").read_text())
     assert "samples_per_chunk" not in again["execution"] and again["admittance_overrides"] == {}
     assert any("moved to" in line and "samples_per_chunk" in line for line in logs), logs
+
+
+def test_a_cell_finished_since_the_plan_is_left_as_it_is(tmp_path):
+    """The curve's evaluation stage reaches ``_evaluate_cell`` without the eval stage's own check: a cell that
+    matches the preset (here: written by hand, no export exists) is kept in place, not set aside or rerun."""
+    smoke = PRESETS["smoke"]
+    options, _ = smoke.execution_for("drawer", "cp")
+    ran = {"execute_points": options.execute_points, "export_action_horizon": 8, **options.module_kwargs()}
+    cell, logs = tmp_path / "results_curve" / "drawer_cp_teacher2", []
+    _write_cell(cell, trials=smoke.trials, execution=ran, overrides={})
+    pipeline._evaluate_cell("drawer", "cp", tmp_path / "no_export", smoke, cell, True, "local", None, "dev",
+                            logs.append)
+    assert "complete already" in logs[-1] and (cell / "summary.json").is_file()
+    assert not (tmp_path / "results_curve_earlier").exists()
