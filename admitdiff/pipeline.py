@@ -358,6 +358,37 @@ def set_aside(cell: Path) -> Path:
     return dest
 
 
+def _run_plan(plan: list, preset: Preset, root: Path, results: Path, log, quiet: bool, backend: str,
+              address: str | None, split: str) -> tuple[dict[str, float], dict[str, float]]:
+    """Run the pending stages of :func:`run_study` under one progress line; returns this run's stage wall
+    times (s) and every run's, which ``<root>/timings.json`` keeps (a resumed run keeps what the earlier ones
+    measured)."""
+    from admitdiff.fileio import atomic_write_bytes
+
+    timings: dict[str, float] = {}
+    timings_path = root / "timings.json"
+    all_timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
+    progress = StudyProgress([p[0] for p in plan], desc=f"study {preset.name}", log=log)
+    cluster = contextlib.nullcontext()
+    if backend == "ray" and any(p[1] == "eval" for p in plan):
+        from admitdiff.evaluation.ray_backend import ray_cluster
+
+        cluster = ray_cluster(address, preset.workers)
+    try:
+        with cluster:
+            for stage, kind, task, name in plan:
+                with progress.stage(stage):
+                    t0 = time.perf_counter()
+                    if _run_stage(kind, task, name, preset, root, results, progress.log, quiet, backend, address,
+                                  split):
+                        key = f"{task}/{kind}" + (f"/{name}" if name else "")
+                        timings[key] = all_timings[key] = round(time.perf_counter() - t0, 1)
+                        atomic_write_bytes(timings_path, json.dumps(all_timings, indent=1).encode())
+    finally:
+        progress.close()
+    return timings, all_timings
+
+
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
               log=print, stages: tuple[str, ...] = STAGES, quiet: bool = False,
               methods: tuple[str, ...] = tuple(EVALS), backend: str = "local", address: str | None = None,
@@ -378,7 +409,6 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     bad = sorted(set(stages) - set(STAGES))
     if bad or not stages:
         raise UserError(f"stages must be a non-empty subset of {list(STAGES)}, got {list(stages)}")
-    from admitdiff.fileio import atomic_write_bytes
     from admitdiff.evaluation.report import build_report
 
     if quiet:
@@ -386,32 +416,8 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     root = Path(root)
     # the test split's cells never share a folder with the development ones
     results = Path(results) if results else root / ("results" if split == "dev" else f"results_{split}")
-    timings: dict[str, float] = {}
-    # stage wall times of every run of this study (a resumed run keeps what the earlier ones measured)
-    timings_path = root / "timings.json"
-    all_timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
-
-    def record(stage: str, seconds: float) -> None:
-        timings[stage] = all_timings[stage] = round(seconds, 1)
-        atomic_write_bytes(timings_path, json.dumps(all_timings, indent=1).encode())
-
     plan = _pending(tasks, preset, root, results, tuple(stages), tuple(methods), split)
-    progress = StudyProgress([p[0] for p in plan], desc=f"study {preset.name}", log=log)
-    cluster = contextlib.nullcontext()
-    if backend == "ray" and any(p[1] == "eval" for p in plan):
-        from admitdiff.evaluation.ray_backend import ray_cluster
-
-        cluster = ray_cluster(address, preset.workers)
-    try:
-        with cluster:
-            for stage, kind, task, name in plan:
-                with progress.stage(stage):
-                    t0 = time.perf_counter()
-                    if _run_stage(kind, task, name, preset, root, results, progress.log, quiet, backend, address,
-                                  split):
-                        record(f"{task}/{kind}" + (f"/{name}" if name else ""), time.perf_counter() - t0)
-    finally:
-        progress.close()
+    timings, all_timings = _run_plan(plan, preset, root, results, log, quiet, backend, address, split)
     cell = lambda t, m: results / f"{keys.task_slug(t)}_{m}" / "summary.json"  # noqa: E731
     summaries = {f"{t}/{m}": json.loads(cell(t, m).read_text()) for t in tasks for m in EVALS if cell(t, m).is_file()}
     report = build_report([results], results / "report")   # lists what is missing when a stage was left out

@@ -118,8 +118,13 @@ def test_a_study_runs_the_task_execution_and_sets_aside_a_cell_that_ran_another(
     assert pipeline._pending(["drawer"], tuned, tmp_path, tmp_path / "results", ("eval",), methods) == []
     plain = dataclasses.replace(tuned, task_execution={})
     assert len(pipeline._pending(["drawer"], plain, tmp_path, tmp_path / "results", ("eval",), methods)) == 2
-    pipeline.run_study(["drawer"], plain, root=tmp_path, methods=methods, quiet=True, log=logs.append,
-                       stages=("eval",))
+    res = pipeline.run_study(["drawer"], plain, root=tmp_path, methods=methods, quiet=True, log=logs.append,
+                             stages=("eval",))
+    # this run timed its two cells; timings.json keeps the first run's stages beside them
+    evals = {f"drawer/eval/{m}" for m in methods}
+    assert set(res["timings"]) == evals and all(v > 0 for v in res["timings"].values())
+    kept = json.loads((tmp_path / "timings.json").read_text())
+    assert kept == res["all_timings"] and {"drawer/collect", "drawer/train/admitdiff_student"} | evals <= set(kept)
     earlier = tmp_path / "results_earlier"
     assert sorted(p.name for p in earlier.iterdir()) == ["drawer_admitdiff", "drawer_admitdiff_wo_fc"]
     assert json.loads((earlier / "drawer_admitdiff" / "meta.json").read_text()) == meta["admitdiff"]

@@ -30,6 +30,7 @@ import lightning as L
 import torch
 
 from admitdiff.data.synthetic import make_store
+from admitdiff.fileio import atomic_write_bytes
 from admitdiff.training.datamodule import WindowDataModule
 from admitdiff.training.diagnostics import (distillation_gap, fixed_loader, module_loss, sampled_mse,
                                            tiny_policy_config)
@@ -48,7 +49,7 @@ def _student_row(module: StudentModule, batch, step: int, t0: float) -> dict:
     return {k: (round(v, 5) if isinstance(v, float) else v) for k, v in row.items()}
 
 
-def main() -> None:
+def _parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--teacher-steps", type=int, default=1000)
     ap.add_argument("--student-steps", type=int, default=1600)
@@ -61,6 +62,11 @@ def main() -> None:
     for name in ("teacher_steps", "student_steps", "every", "threads"):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    return args
+
+
+def main() -> None:
+    args = _parse_args()
     torch.set_num_threads(args.threads)
     logging.getLogger("lightning.pytorch").setLevel(logging.ERROR)
     t0 = time.perf_counter()
@@ -111,10 +117,7 @@ def main() -> None:
     text = json.dumps(out, indent=2)
     print(text)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp_out = args.out.with_suffix(args.out.suffix + ".tmp")
-        tmp_out.write_text(text + "\n")
-        tmp_out.replace(args.out)
+        atomic_write_bytes(args.out, (text + "\n").encode())
 
 
 if __name__ == "__main__":

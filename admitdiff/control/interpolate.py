@@ -221,23 +221,30 @@ def _segment_table(chunk: Chunk, times: Tensor, seg: Tensor) -> Tensor:
     return table
 
 
-def interpolate(chunk: Chunk, t_query: Tensor) -> Desired:
-    """Desired values at ``t_query`` ((M,) shared by all envs, or (B, M)), in s on the chunk's time axis.
-
-    Linear (as interp1d) for pos, fingers, force; shortest-arc Slerp (as scipy Slerp) for quat; clamped to
-    the chunk's end points outside it. With N = 1 every value is held constant and vel = acc = 0.
-    """
+def _query_times(chunk: Chunk, t_query: Tensor) -> Tensor:
+    """``t_query`` checked and broadcast to (B, M) on the chunk's dtype and device (s)."""
     if not isinstance(chunk, Chunk):
         raise ValueError(f"chunk must be a Chunk, got {type(chunk).__name__}")
     if not isinstance(t_query, Tensor):
         raise ValueError(f"t_query must be a torch.Tensor, got {type(t_query).__name__}")
-    B, N = chunk.times.shape
+    B = chunk.times.shape[0]
     t = t_query.to(dtype=chunk.times.dtype, device=chunk.times.device)
     if t.dim() == 1:
         t = t.unsqueeze(0).expand(B, -1)
     if t.dim() != 2 or t.shape[0] != B:
         raise ValueError(f"t_query must have shape (M,) or (B, M) with B = {B}, got {tuple(t_query.shape)}")
     _require_finite(t, "t_query")
+    return t
+
+
+def interpolate(chunk: Chunk, t_query: Tensor) -> Desired:
+    """Desired values at ``t_query`` ((M,) shared by all envs, or (B, M)), in s on the chunk's time axis.
+
+    Linear (as interp1d) for pos, fingers, force; shortest-arc Slerp (as scipy Slerp) for quat; clamped to
+    the chunk's end points outside it. With N = 1 every value is held constant and vel = acc = 0.
+    """
+    t = _query_times(chunk, t_query)  # (B, M) s
+    B, N = chunk.times.shape
     M = t.shape[1]
     lin = torch.cat((chunk.pos, chunk.fingers, chunk.force), dim=-1)  # (B, N, 22)
     D = lin.shape[-1]

@@ -148,9 +148,26 @@ def validate_episode(episode: TensorDictBase | Mapping[str, Any]) -> TensorDict:
     Raises ``KeyError`` for a missing required key, ``ValueError`` (naming the key, the expected and the
     actual value) for a wrong shape/dtype, an inconsistent T or a NaN/inf, ``TypeError`` for a non-tensor leaf.
     """
+    td = _as_tensordict(episode)
+    if td.batch_dims != 1:
+        raise ValueError(f"episode must have batch size [T], got {list(td.batch_size)}")
+    n_steps = td.batch_size[0]
+    if n_steps < 1:
+        raise ValueError("episode has T=0 steps; expected at least 1")
+    for key in RESERVED_KEYS:
+        if key in td.keys():
+            raise ValueError(f"episode must not contain {key!r}: episode ids and step indices are assigned "
+                             "by the store")
+    _check_required(td)
+    _check_leaves(td)
+    return td.to("cpu").contiguous()
+
+
+def _as_tensordict(episode: TensorDictBase | Mapping[str, Any]) -> TensorDictBase:
+    """The episode as a TensorDict of batch size [T] (a dict's T from its action)."""
     if isinstance(episode, TensorDictBase):
-        td = episode
-    elif isinstance(episode, Mapping):
+        return episode
+    if isinstance(episode, Mapping):
         if keys.ACTION not in episode:
             raise KeyError(f"episode is missing required key {keys.ACTION!r}; got keys {sorted(map(str, episode))}")
         action = episode[keys.ACTION]
@@ -161,18 +178,12 @@ def validate_episode(episode: TensorDictBase | Mapping[str, Any]) -> TensorDict:
             if isinstance(value, torch.Tensor) and (value.dim() < 1 or value.shape[0] != n_steps):
                 raise ValueError(f"episode[{name!r}] has shape {tuple(value.shape)}; expected leading dim "
                                  f"T={n_steps} (from {keys.ACTION!r})")
-        td = TensorDict(dict(episode), batch_size=[n_steps])
-    else:
-        raise TypeError(f"episode must be a TensorDict or a dict of tensors, got {type(episode).__name__}")
-    if td.batch_dims != 1:
-        raise ValueError(f"episode must have batch size [T], got {list(td.batch_size)}")
-    n_steps = td.batch_size[0]
-    if n_steps < 1:
-        raise ValueError("episode has T=0 steps; expected at least 1")
-    for key in RESERVED_KEYS:
-        if key in td.keys():
-            raise ValueError(f"episode must not contain {key!r}: episode ids and step indices are assigned "
-                             "by the store")
+        return TensorDict(dict(episode), batch_size=[n_steps])
+    raise TypeError(f"episode must be a TensorDict or a dict of tensors, got {type(episode).__name__}")
+
+
+def _check_required(td: TensorDictBase) -> None:
+    """The required keys' trailing shapes and dtypes, the images' and the object state's layout."""
     present = set(td.keys())
     for key, trailing in REQUIRED_KEYS.items():
         if key not in present:
@@ -196,6 +207,10 @@ def validate_episode(episode: TensorDictBase | Mapping[str, Any]) -> TensorDict:
         if not isinstance(obj, torch.Tensor) or obj.dim() != 2 or not obj.is_floating_point():
             raise ValueError(f"episode[{keys.OBJECT_STATE!r}] must be floating (T, k), got "
                              f"{getattr(obj, 'dtype', None)} {tuple(getattr(obj, 'shape', ()))}")
+
+
+def _check_leaves(td: TensorDictBase) -> None:
+    """Every leaf: a tensor with a storable name, and finite where floating."""
     for key, value in td.items(include_nested=True, leaves_only=True):
         name = key_str(key)
         parts = (key,) if isinstance(key, str) else key
@@ -210,7 +225,6 @@ def validate_episode(episode: TensorDictBase | Mapping[str, Any]) -> TensorDict:
                 first = tuple(int(i) for i in bad.nonzero()[0])
                 raise ValueError(f"episode[{name!r}] contains {int(bad.sum())} non-finite value(s) (NaN/inf), "
                                  f"first at index {first}")
-    return td.to("cpu").contiguous()
 
 
 def _schema_of(td: TensorDictBase) -> dict[str, dict[str, Any]]:

@@ -387,14 +387,7 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
     paper's execution, every option off); meta.json records them (``execution``). ``admittance_overrides``:
     fields of the task's admittance config to replace in every env (``{"force_limit_n": None}``: no protective
     limit); meta.json records the config that ran (``admittance``)."""
-    if task not in keys.ALL_TASKS:
-        raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
-    if trials < 1 or workers < 1:
-        raise UserError(f"trials and workers must be >= 1, got {trials} and {workers}")
-    if split not in SPLITS:
-        raise UserError(f"unknown evaluation split {split!r}; choices are {list(SPLITS)}")
-    if video and keys.is_robosuite(task):
-        raise UserError(f"video: {task} runs without cameras here (robosuite tasks are low-dimensional)")
+    _check_eval_args(task, trials, workers, split, video)
     admittance = effective_admittance(task, admittance_overrides)
     policy_dir = Path(policy_dir)
     torch_device = policy_device(device, backend)
@@ -435,6 +428,18 @@ def evaluate(task: str, policy_dir: str | Path, mode: str = "admittance", trials
         else "wall time of one forward pass on a Ray worker (its own env's observation)",
         "policy_config": export_cfg, "torch": torch.__version__})
     return summary
+
+
+def _check_eval_args(task: str, trials: int, workers: int, split: str, video: bool) -> None:
+    """The user's one-line errors of :func:`evaluate`, before anything loads."""
+    if task not in keys.ALL_TASKS:
+        raise UserError(f"unknown task {task!r}; choices are {list(keys.ALL_TASKS)}")
+    if trials < 1 or workers < 1:
+        raise UserError(f"trials and workers must be >= 1, got {trials} and {workers}")
+    if split not in SPLITS:
+        raise UserError(f"unknown evaluation split {split!r}; choices are {list(SPLITS)}")
+    if video and keys.is_robosuite(task):
+        raise UserError(f"video: {task} runs without cameras here (robosuite tasks are low-dimensional)")
 
 
 def _configure_sampling(policy, policy_dir: Path, dp_inference: str | None, execution: ChunkOptions) -> dict:
