@@ -7,7 +7,6 @@ fluctuation falls with the filter, the steady force does not move.
 
 import math
 
-import mujoco
 import numpy as np
 import pytest
 from scipy.signal import cont2discrete, lfilter
