@@ -73,6 +73,24 @@ def test_wipe_strokes_push_along_x(records):
     assert np.all(dx >= -1e-9) and dx.sum() > 0.05
 
 
+@pytest.mark.parametrize("task, threshold", [("wipe", "erased_fraction"), ("draw", "inked_fraction")])
+def test_task_progress_reads_the_share_done(records, task, threshold):
+    """The evaluation's ``task_progress`` of wipe and draw is the share of the cells erased / dots inked: none at
+    the first observation, rising, and at the end of a successful demonstration at least the fraction the
+    task's own success check needs (conf/task/<task>.yaml); a draw episode cut at 6 s stays below it."""
+    from admitdiff.evaluation.rollout import task_progress
+
+    rec = records[task]
+    progress = np.array([task_progress(task, o) for o in rec.steps[keys.OBJECT_STATE]])
+    need = TaskConfig.load(task).params[threshold]
+    assert progress[0] < 0.05 and np.all((progress >= 0) & (progress <= 1))
+    assert progress[-1] >= need and task_progress(task, np.array(rec.meta["info"]["final_object_state"])) >= need
+    assert np.all(np.diff(progress) >= -1e-9), "erased cells and inked dots stay so"
+    if task == "draw":
+        short = run_episode("draw", 0, max_seconds=6.0)
+        assert not short.success and task_progress("draw", short.steps[keys.OBJECT_STATE][-1]) < need
+
+
 def test_same_seed_same_demonstration(robot_models):
     """World and demonstrator noise both come from the seed: two runs of a short draw episode are identical."""
     a = run_episode("draw", 7, max_seconds=6.0)

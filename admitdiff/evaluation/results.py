@@ -42,8 +42,9 @@ JITTER_FIELDS = ("pd_jitter_x_m", "pd_jitter_y_m", "pd_jitter_z_m")
 # the chatter per world axis (metrics.chatter_axes, N^2; they sum to chatter_n2); NaN before it
 CHATTER_FIELDS = ("chatter_x_n2", "chatter_y_n2", "chatter_z_n2")
 TRACKING_FIELDS = TRACKING_FIELDS + FINGER_FIELDS + JITTER_FIELDS + CHATTER_FIELDS
-# the task's progress coordinate at the episode's end (rollout.task_progress: drawer opening m, door hinge rad,
-# insertion depth m, robosuite:door hinge rad, robosuite:wipe fraction of the markers wiped); NaN where none
+# how far the task got at the episode's end (rollout.task_progress: drawer opening m, door hinge rad,
+# insertion depth m, wipe's erased and draw's inked fraction (NaN in their cells before session 23),
+# robosuite:door hinge rad, robosuite:wipe fraction of the markers wiped); NaN where none
 PROGRESS_FIELDS = ("task_progress",)
 # how the episode ended (keys.OUTCOMES; rollout.episode_outcome); "" in results written before it
 OUTCOME_FIELDS = ("outcome",)

@@ -287,11 +287,15 @@ STEADY_RATE_FRACTION = 0.5   # of the median advance per step: slower steps are 
 
 
 def task_progress(task: str | None, object_state: np.ndarray) -> float:
-    """The task's progress coordinate in ``object_state`` (D,): drawer opening (m), door and robosuite:door
-    hinge angle (rad), insertion depth (m), robosuite:wipe fraction of its markers wiped; NaN for the
-    others (wipe, draw)."""
+    """How far the task got, read from ``object_state`` (D,) at the episode's end: drawer opening (m), door
+    and robosuite:door hinge angle (rad), insertion depth (m), the share of the ink cells erased (wipe) or of
+    the path's dots inked (draw), robosuite:wipe's share of its markers wiped; NaN for a task without one."""
     if task == "robosuite:wipe":
         from admitdiff.envs.robosuite_env import WIPE_PROPORTION as index
+    elif task == "wipe":
+        from admitdiff.sim.tasks.wipe import ERASED_FRACTION as index
+    elif task == "draw":
+        from admitdiff.sim.tasks.draw import INKED_FRACTION as index
     else:
         index = progress_index(task)
     return math.nan if index is None else float(np.asarray(object_state)[int(index)])
