@@ -1,5 +1,7 @@
 """`admitdiff report` builds from a small results folder: every plot, the table, and what is missing."""
 
+import math
+
 import numpy as np
 
 from admitdiff.evaluation.report import build_report
@@ -137,11 +139,12 @@ def test_report_markdown_copies_media_and_links_them_from_elsewhere(tmp_path):
         assert (doc / link).is_file(), link
 
 
-def _cell(root, task, method, seeds, means, peaks, successes, split="dev", failure="time-out"):
+def _cell(root, task, method, seeds, means, peaks, successes, split="dev", failure="time-out", progress=None):
+    progress = progress or [math.nan] * len(seeds)
     rows = [dict(seed=sd, success=i < successes, duration_s=2.0, contact_fraction=0.5, force_mean_n=m, force_std_n=0.5,
-                 force_peak_n=p, tracking_rmse_n=1.0, jerk_rms=1.0, latency_ms_p50=2.0,
+                 force_peak_n=p, tracking_rmse_n=1.0, jerk_rms=1.0, latency_ms_p50=2.0, task_progress=g,
                  outcome="success" if i < successes else (failure if i == successes else "time-out"))
-            for i, (sd, m, p) in enumerate(zip(seeds, means, peaks))]
+            for i, (sd, m, p, g) in enumerate(zip(seeds, means, peaks, progress))]
     atomic_write_json(root / "meta.json", {"task": task, "method": method, "trials": len(rows), "split": split,
                                            "seed": 0})
     write_episodes_csv(root / "episodes.csv", rows)
@@ -153,7 +156,8 @@ def test_force_figures_and_reduction_match_numbers_computed_by_hand(tmp_path):
 
     res, seeds = tmp_path / "results", [11, 13, 15]
     _cell(res / "drawer_admitdiff", "drawer", "admitdiff", seeds, [2.0, 4.0, 6.0], [5.0, 9.0, 7.0], 3)
-    _cell(res / "drawer_dp", "drawer", "dp", seeds, [8.0, 10.0, 12.0], [20.0, 30.0, 10.0], 1)
+    _cell(res / "drawer_dp", "drawer", "dp", seeds, [8.0, 10.0, 12.0], [20.0, 30.0, 10.0], 1,
+          progress=[0.1, 0.02, 0.004])
     _cell(res / "drawer_cp", "drawer", "cp", seeds, [6.0, 6.0, 9.0], [9.0, 9.0, 12.0], 2)
     _cell(res / "door_admitdiff", "door", "admitdiff", seeds[:2], [3.0, 3.0], [4.0, 6.0], 2)
     _cell(res / "door_dp", "door", "dp", seeds[:2], [6.0, 6.0], [7.0, 7.0], 0)
@@ -172,8 +176,11 @@ def test_force_figures_and_reduction_match_numbers_computed_by_hand(tmp_path):
     # success: drawer 3/3, 1/3, 2/3; door 2/2
     assert "| AdmitDiff (ours) | 100% [34, 100] (n=2) | 100% [44, 100] (n=3) | 100% |" in text
     assert "every method of a task ran the same world seeds" in text
-    # outcomes: DP on the drawer 1 success, 2 time-outs
-    assert "| Dragging | Diffusion policy | 1 | 2 |" in text
+    # outcomes: DP on the drawer 1 success, 2 time-outs that opened it 0.02 and 0.004 m (median 0.012; the
+    # success's 0.1 is left out); CP recorded no progress; AdmitDiff's three all succeeded
+    assert "| Dragging | Diffusion policy | 1 | 2 | 0.012 m open (n=2) |" in text
+    assert "| Dragging | Consistency policy | 2 | 1 | – |" in text
+    assert "| Dragging | AdmitDiff (ours) | 3 | 0 | none failed |" in text
 
 
 def test_outcome_column_round_trips_and_counts(tmp_path):

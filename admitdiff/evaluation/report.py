@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import statistics
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,9 @@ from admitdiff.evaluation.results import (METHOD_LABELS, METHODS, RunResults, at
 TASK_LABELS = {"insertion": "Insertion", "door": "DoorOpening", "drawer": "Dragging", "wipe": "Wiping",
                "draw": "Drawing", "robosuite:door": "robosuite Door", "robosuite:wipe": "robosuite Wipe"}
 PROGRESS_LABELS = {"robosuite:door": "final hinge angle (rad)", "robosuite:wipe": "markers wiped (fraction)"}
+# how far a paper task got at the episode's end (``rollout.task_progress``): unit label, format
+PAPER_PROGRESS = {"insertion": ("m deep", ".3f"), "door": ("rad open", ".2f"), "drawer": ("m open", ".3f"),
+                  "wipe": ("erased", ".2f"), "draw": ("inked", ".2f")}
 
 
 def _plt():
@@ -131,14 +135,28 @@ def outside_table(cells) -> str:
 
 def outcome_table(cells) -> str:
     """Per cell, the episodes that ended in each outcome (``keys.OUTCOMES``; ``unrecorded``: results written
-    before the outcome column)."""
+    before the outcome column), and how far the failed episodes got: the median of their progress at the end
+    (``rollout.task_progress``; a successful episode ends at the task's threshold, so it is left out)."""
     rows = list(_summaries(cells, keys.ALL_TASKS))
     cols = [o for o in (*keys.OUTCOMES, "unrecorded") if any(s["outcomes"].get(o) for _, _, s in rows)]
-    lines = ["| Task | Method | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
+    lines = ["| Task | Method | " + " | ".join(cols) + " | Failed episodes: progress at the end, median |",
+             "|---|---|" + "---|" * (len(cols) + 1)]
     for t, m, s in rows:
         lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | " + " | ".join(str(s["outcomes"].get(o, 0))
-                                                                           for o in cols) + " |")
+                                                                           for o in cols)
+                     + f" | {_failed_progress(t, cells[(t, m)].rows)} |")
     return "\n".join(lines)
+
+
+def _failed_progress(task: str, rows: list[dict]) -> str:
+    """The median over a cell's failed episodes of ``task_progress``, with its unit (``PAPER_PROGRESS``); – where
+    the cell did not record it."""
+    unit, fmt = PAPER_PROGRESS.get(task, (PROGRESS_LABELS.get(task, ""), ".2f"))
+    failed = [r.get("task_progress", math.nan) for r in rows if not r["success"]]
+    if not failed:
+        return "none failed"
+    values = [float(v) for v in failed if isinstance(v, (int, float)) and math.isfinite(v)]
+    return f"{format(statistics.median(values), fmt)} {unit} (n={len(values)})" if values else "–"
 
 
 def _summaries(cells, tasks):
