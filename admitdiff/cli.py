@@ -455,7 +455,7 @@ def _add_demo_command(sub) -> None:
 
     dm = _sub(sub, "demo", "the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
     dm.add_argument("--preset", choices=sorted(PRESETS), default="demo",
-                    help="demo: ~55 min on 2 CPU cores from cameras; smoke: a few minutes (CI and the tests); study: 50 demos / 20 trials "
+                    help="demo: ~35 min on 2 CPU cores from cameras; smoke: a few minutes (CI and the tests); study: 50 demos / 20 trials "
                          "(tools/reproduce.py); long: the study with 3x the teacher and DP steps; full: larger "
                          "networks, longer training")
     dm.add_argument("--task", default="drawer", choices=TASK_NAMES, help="the task")

@@ -159,8 +159,8 @@ def test_force_figures_and_reduction_match_numbers_computed_by_hand(tmp_path):
     _cell(res / "drawer_dp", "drawer", "dp", seeds, [8.0, 10.0, 12.0], [20.0, 30.0, 10.0], 1,
           progress=[0.1, 0.02, 0.004])
     _cell(res / "drawer_cp", "drawer", "cp", seeds, [6.0, 6.0, 9.0], [9.0, 9.0, 12.0], 2)
+    _cell(res / "door_dp", "door", "dp", seeds[:2], [6.0, 6.0], [7.0, 7.0], 0, progress=[-0.001, -0.003])
     _cell(res / "door_admitdiff", "door", "admitdiff", seeds[:2], [3.0, 3.0], [4.0, 6.0], 2)
-    _cell(res / "door_dp", "door", "dp", seeds[:2], [6.0, 6.0], [7.0, 7.0], 0)
     _cell(res / "door_cp", "door", "cp", seeds[:2], [4.0, 4.0], [5.0, 5.0], 1)
     text = report_markdown([res], tmp_path / "rep")
     # drawer AdmitDiff: mean of (2, 4, 6) = 4, std across episodes (ddof 1) = 2, median of peaks (5, 9, 7) = 7;
@@ -181,6 +181,8 @@ def test_force_figures_and_reduction_match_numbers_computed_by_hand(tmp_path):
     assert "| Dragging | Diffusion policy | 1 | 2 | 0.012 m open (n=2) |" in text
     assert "| Dragging | Consistency policy | 2 | 1 | – |" in text
     assert "| Dragging | AdmitDiff (ours) | 3 | 0 | none failed |" in text
+    # the door's DP: median of -0.001 and -0.003 rad = -0.002, printed at 2 decimals as 0.00 (not -0.00)
+    assert "| DoorOpening | Diffusion policy | 0 | 2 | 0.00 rad open (n=2) |" in text
 
 
 def test_outcome_column_round_trips_and_counts(tmp_path):

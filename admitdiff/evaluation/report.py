@@ -156,7 +156,12 @@ def _failed_progress(task: str, rows: list[dict]) -> str:
     if not failed:
         return "none failed"
     values = [float(v) for v in failed if isinstance(v, (int, float)) and math.isfinite(v)]
-    return f"{format(statistics.median(values), fmt)} {unit} (n={len(values)})" if values else "–"
+    if not values:
+        return "–"
+    text = format(statistics.median(values), fmt)
+    if not text.strip("-0."):   # a median that rounds to zero from below (a drawer pushed 0.1 mm shut) is 0
+        text = text.lstrip("-")
+    return f"{text} {unit} (n={len(values)})"
 
 
 def _summaries(cells, tasks):
