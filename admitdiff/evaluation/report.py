@@ -29,10 +29,11 @@ from admitdiff.evaluation.results import (METHOD_LABELS, METHODS, RunResults, at
 
 TASK_LABELS = {"insertion": "Insertion", "door": "DoorOpening", "drawer": "Dragging", "wipe": "Wiping",
                "draw": "Drawing", "robosuite:door": "robosuite Door", "robosuite:wipe": "robosuite Wipe"}
-PROGRESS_LABELS = {"robosuite:door": "final hinge angle (rad)", "robosuite:wipe": "markers wiped (fraction)"}
-# how far a paper task got at the episode's end (``rollout.task_progress``): unit label, format
-PAPER_PROGRESS = {"insertion": ("m deep", ".3f"), "door": ("rad open", ".2f"), "drawer": ("m open", ".3f"),
-                  "wipe": ("erased", ".2f"), "draw": ("inked", ".2f")}
+# how far a task got at the episode's end (``rollout.task_progress``): its unit label and number format
+PROGRESS_UNITS = {"insertion": ("m deep", ".3f"), "door": ("rad open", ".2f"), "drawer": ("m open", ".3f"),
+                  "wipe": ("erased", ".2f"), "draw": ("inked", ".2f"),
+                  "robosuite:door": ("final hinge angle (rad)", ".2f"),
+                  "robosuite:wipe": ("markers wiped (fraction)", ".2f")}
 
 
 def _plt():
@@ -126,7 +127,7 @@ def outside_table(cells) -> str:
              "per episode |", "|---|---|---|---|---|---|---|---|"]
     for t, m, s in _summaries(cells, keys.ROBOSUITE_TASKS):
         lines.append(f"| {TASK_LABELS[t]} | {METHOD_LABELS[m]} | {_fmt_rate(s)} | "
-                     f"{_num(s.get('task_progress', math.nan), '.2f')} {PROGRESS_LABELS[t]} | "
+                     f"{_num(s.get('task_progress', math.nan), PROGRESS_UNITS[t][1])} {PROGRESS_UNITS[t][0]} | "
                      f"{_num(s['force_mean_n'], '.1f')} ± {_num(s['force_mean_std_n'], '.1f')} | "
                      f"{_num(s['force_peak_median_n'], '.1f')} | {_num(s['tracking_rmse_n'], '.2f')} | "
                      f"{_limited(s)}, {_num(s['force_limit_hits'], '.0f')} |")
@@ -149,9 +150,9 @@ def outcome_table(cells) -> str:
 
 
 def _failed_progress(task: str, rows: list[dict]) -> str:
-    """The median over a cell's failed episodes of ``task_progress``, with its unit (``PAPER_PROGRESS``); – where
+    """The median over a cell's failed episodes of ``task_progress``, with its unit (``PROGRESS_UNITS``); – where
     the cell did not record it."""
-    unit, fmt = PAPER_PROGRESS.get(task, (PROGRESS_LABELS.get(task, ""), ".2f"))
+    unit, fmt = PROGRESS_UNITS[task]
     failed = [r.get("task_progress", math.nan) for r in rows if not r["success"]]
     if not failed:
         return "none failed"
