@@ -1,5 +1,6 @@
 """Scripted compliant demonstrators: they succeed, regulate force as documented, and label as documented."""
 
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -183,3 +184,31 @@ def test_bad_requests_fail_loudly(door_sim):
         DemoNoise(time_scale=(1.2, 0.8))
     with pytest.raises(ValueError, match="pos_std_m"):
         DemoNoise(pos_std_m=float("nan"))
+
+
+def test_draw_path_and_its_ink_are_visible_to_the_global_camera():
+    """The target path's dots (5 mm squares: 40 discs tripled a frame's cost) show at 96 px: the light-blue path
+    changes a few pixels of the global frame against the bare board, and the dark ink changes more, around the
+    same pixels (the policy can see the path and its progress)."""
+    from admitdiff.sim.tasks.base import TaskSim
+    from admitdiff.sim.tasks.draw import _INK_RGBA
+
+    sim = TaskSim("draw", render=True, cameras=("global",))
+    sim.reset(seed=0)
+    m, dots = sim.model, sim.task.dot_geoms
+
+    def frame():
+        mujoco.mj_forward(m, sim.data)
+        return sim.cameras.render(sim.data)["global"].astype(int)          # (3, 96, 96)
+
+    shown = frame()
+    m.geom_rgba[dots, 3] = 0.0                                              # the bare board
+    bare = frame()
+    m.geom_rgba[dots] = _INK_RGBA
+    inked = frame()
+    path_px = np.abs(shown - bare).max(axis=0) > 20                         # (96, 96)
+    ink_px = np.abs(inked - bare).max(axis=0) > 20
+    assert path_px.sum() >= 3 and ink_px.sum() >= 10, (path_px.sum(), ink_px.sum())
+    assert (path_px & ~ink_px).sum() == 0                                   # the ink lies where the path is
+    rows, cols = np.nonzero(ink_px)
+    assert np.ptp(rows) <= 20 and np.ptp(cols) <= 20                        # one path 5-7 cm across, not noise

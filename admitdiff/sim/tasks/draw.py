@@ -147,8 +147,7 @@ class DrawTask(Task):
                        pos=[0, 0, -0.5 * t], rgba=[0.95, 0.95, 0.93, 1.0], friction=[0.1, 0.005, 0.0001],
                        solref=[0.005, 1.0])
         path = board.add_body(name="draw_path", pos=[0, 0, 0])
-        self.dot_names = tools.add_marks(path, "draw_dot", np.zeros((self.n_dots, 2)), 0.0025, 0.0005, _DOT_RGBA,
-                                         shape="cylinder")
+        self.dot_names = tools.add_marks(path, "draw_dot", np.zeros((self.n_dots, 2)), 0.0025, 0.0005, _DOT_RGBA)
         marker = spec.worldbody.add_body(name="marker", pos=[0.44, 0.2, p["holder_height_m"] + 2 * tools.COLLAR_HALF])
         marker.add_freejoint(name="marker_free")
         m = p["marker_mass_kg"]

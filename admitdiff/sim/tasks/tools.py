@@ -137,17 +137,15 @@ def add_square_hole(body: mujoco.MjsBody, prefix: str, outer_half: float, hole_h
                   pos=[0, 0, -height + 0.5 * floor], rgba=list(rgba), friction=list(friction), **kw)
 
 
-def add_marks(body: mujoco.MjsBody, prefix: str, points: np.ndarray, half: float, z: float, rgba,
-              shape: str = "box") -> list[str]:
-    """Visual-only marks (ink cells, path dots) at ``points`` (N, 2) on a surface at height ``z`` of ``body``."""
+def add_marks(body: mujoco.MjsBody, prefix: str, points: np.ndarray, half: float, z: float, rgba) -> list[str]:
+    """Visual-only square marks (ink cells, path dots) of side ``2 half`` at ``points`` (N, 2) on a surface at
+    height ``z`` of ``body``. Squares, not discs: MuJoCo draws a cylinder as a many-sliced mesh, and 40 of them
+    made a frame of the drawing scene 3x dearer on the CPU renderer (20 ms against 6.8 ms for the same
+    cameras, measured); at 96 px a 5 mm disc and a 5 mm square are the same few pixels."""
     names = []
     for i, (x, y) in enumerate(np.asarray(points, float)):
         nm = f"{prefix}_{i}"
-        if shape == "box":
-            body.add_geom(name=nm, type=G.mjGEOM_BOX, size=[half, half, 0.0004], pos=[x, y, z], rgba=list(rgba), **VISUAL)
-        else:
-            body.add_geom(name=nm, type=G.mjGEOM_CYLINDER, size=[half, 0.0004, 0], pos=[x, y, z], rgba=list(rgba),
-                          **VISUAL)
+        body.add_geom(name=nm, type=G.mjGEOM_BOX, size=[half, half, 0.0004], pos=[x, y, z], rgba=list(rgba), **VISUAL)
         names.append(nm)
     return names
 
