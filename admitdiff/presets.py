@@ -38,9 +38,9 @@ VISION_CPU_ENCODER = {"widths": (16, 32, 64), "blocks": (1, 1, 1)}
 
 @dataclass
 class Preset:
-    """How much of everything a study does. ``demo`` was sized for ~20 minutes on a 2-core CPU (low-dim; from cameras it
-    takes ~55, docs/results.md); ``full`` is the paper's
-    protocol scaled to what the policy needs (50 demonstrations, 20 trials)."""
+    """How much of everything a study does. ``demo`` was sized for ~20 minutes on a 2-core CPU (low-dim; from
+    cameras it takes ~35, docs/results.md); ``full`` is the paper's protocol scaled to what the policy needs
+    (50 demonstrations, 20 trials)."""
 
     name: str
     episodes: int = 50               # demonstrations per task

@@ -56,3 +56,11 @@ def test_other_seeds_or_an_unknown_outcome_are_refused(cells, tmp_path):
     assert res.returncode != 0 and "different seeds" in res.stderr
     res = _run(a, a, "--outcome", "exploded")
     assert res.returncode == 2 and "invalid choice" in res.stderr
+
+
+def test_a_tiny_p_value_is_not_rounded_to_zero(tmp_path):
+    a = _cell(tmp_path / "a", ["success"] * 20)
+    b = _cell(tmp_path / "b", ["time-out"] * 20)
+    out = json.loads(_run(a, b).stdout)
+    # 20 discordant worlds, all A's: two-sided exact p = 2 / 2^20
+    assert out["a_only"] == 20 and out["mcnemar_exact_p"] == pytest.approx(2 / 2 ** 20, rel=1e-2)

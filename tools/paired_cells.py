@@ -39,7 +39,7 @@ def paired(a: Path, b: Path, outcome: str | None = None) -> dict:
     p = binomtest(a_only, n, 0.5).pvalue if n else 1.0
     return {"a": str(a), "b": str(b), "event": outcome or "success", "seeds": len(ra), "a_events": sum(ra.values()),
             "b_events": sum(rb.values()), "same_outcome": len(ra) - n, "a_only": a_only, "b_only": b_only,
-            "mcnemar_exact_p": round(float(p), 4)}
+            "mcnemar_exact_p": float(f"{float(p):.4g}")}   # 4 significant digits: 27 to 0 is 1.49e-08, not 0
 
 
 def main() -> None:
