@@ -21,7 +21,7 @@ def test_every_committed_table_agrees_with_its_per_episode_files():
             "results/study_robosuite_wipe"} <= set(srcs)
     for p in files:
         assert published.check(p) == [], p
-    for s in srcs:  # each block's folder holds per-episode files only (the tables come from them alone)
+    for s in {part for src in srcs for part in src.split(",")}:  # each block's folders hold per-episode files only
         cells = [c for c in (ROOT / "docs" / s).iterdir() if c.is_dir()]
         assert cells and all({f.name for f in c.iterdir()} <= set(published.CELL_FILES) for c in cells), s
     res = subprocess.run([sys.executable, str(ROOT / "tools" / "reproduce.py"), "--check"], capture_output=True,

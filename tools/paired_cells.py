@@ -14,9 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
-from scipy.stats import binomtest
-
 from admitdiff import keys
+from admitdiff.evaluation.compare import mcnemar
 from admitdiff.evaluation.results import read_episodes_csv
 
 
@@ -29,17 +28,12 @@ def _events(cell: Path, outcome: str | None) -> dict[int, bool]:
 
 
 def paired(a: Path, b: Path, outcome: str | None = None) -> dict:
-    """McNemar's exact test of the event in ``a`` against ``b`` (the binomial test on the discordant seeds)."""
-    ra, rb = _events(a, outcome), _events(b, outcome)
-    if set(ra) != set(rb):
-        raise SystemExit(f"the cells ran different seeds: {sorted(set(ra) ^ set(rb))}")
-    a_only = sum(ra[s] and not rb[s] for s in ra)
-    b_only = sum(rb[s] and not ra[s] for s in ra)
-    n = a_only + b_only
-    p = binomtest(a_only, n, 0.5).pvalue if n else 1.0
-    return {"a": str(a), "b": str(b), "event": outcome or "success", "seeds": len(ra), "a_events": sum(ra.values()),
-            "b_events": sum(rb.values()), "same_outcome": len(ra) - n, "a_only": a_only, "b_only": b_only,
-            "mcnemar_exact_p": float(f"{float(p):.4g}")}   # 4 significant digits: 27 to 0 is 1.49e-08, not 0
+    """McNemar's exact test of the event in ``a`` against ``b`` (:func:`admitdiff.evaluation.compare.mcnemar`)."""
+    try:
+        test = mcnemar(_events(a, outcome), _events(b, outcome))
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    return {"a": str(a), "b": str(b), "event": outcome or "success", **test}
 
 
 def main() -> None:

@@ -8,7 +8,9 @@ A results file (``docs/results*.md``) holds each generated table set between two
     <!-- admitdiff:end -->
 
 (``admitdiff:cells``: ``report.cells_table`` instead, one row per cell folder: an ablation of one export;
-``admitdiff:curve``: ``report.curve_table``, success against the teacher's training steps.)
+``admitdiff:curve``: ``report.curve_table``, success against the teacher's training steps;
+``admitdiff:compare``: ``compare.compare_table``, each task and method from cameras beside from object state.)
+A block may read several folders, comma-separated (``results/vision_test_drawer,results/study_test_drawer``).
 
 The path is relative to the Markdown file's folder; ``results/<name>/<cell>/`` holds each cell's
 ``episodes.csv`` and ``meta.json`` (commit, preset, seeds, split, timings), copied there by
@@ -26,11 +28,11 @@ from admitdiff.fileio import atomic_write_bytes
 
 CELL_FILES = ("episodes.csv", "meta.json")
 # report.tables_markdown (a study's tables) | report.cells_table (one row per cell) | report.curve_table (success
-# against teacher steps)
-KINDS = ("tables", "cells", "curve")
+# against teacher steps) | compare.compare_table (cameras beside object state, paired)
+KINDS = ("tables", "cells", "curve", "compare")
 BEGIN = "<!-- admitdiff:{kind} {src} level={level} -->"
 END = "<!-- admitdiff:end -->"
-_BLOCK = re.compile(r"<!-- admitdiff:(?P<kind>tables|cells|curve) (?P<src>\S+) level=(?P<level>\d) -->\n(?P<body>.*?)"
+_BLOCK = re.compile(r"<!-- admitdiff:(?P<kind>tables|cells|curve|compare) (?P<src>\S+) level=(?P<level>\d) -->\n(?P<body>.*?)"
                     r"<!-- admitdiff:end -->", re.S)
 
 
@@ -72,16 +74,21 @@ def shift_headings(text: str, level: int) -> str:
 
 def generate(md_dir: str | Path, src: str, level: int = 3, kind: str = "tables") -> str:
     """The block's body: :func:`report.tables_markdown` (``kind="tables"``), :func:`report.cells_table`
-    (``"cells"``) or :func:`report.curve_table` (``"curve"``) of the cells in ``md_dir/src``, headings at ``level``, paths written as ``src`` (so the text
-    does not depend on where the repository lies)."""
+    (``"cells"``), :func:`report.curve_table` (``"curve"``) or :func:`compare.compare_table` (``"compare"``) of
+    the cells in ``md_dir/src`` (``src``: one folder or several, comma-separated), headings at ``level``, paths
+    written as in ``src`` (so the text does not depend on where the repository lies)."""
+    from admitdiff.evaluation.compare import compare_table
     from admitdiff.evaluation.report import cells_table, curve_table, find_runs, tables_markdown
 
     if kind not in KINDS:
         raise ValueError(f"unknown block kind {kind!r}; choices are {list(KINDS)}")
-    root = Path(md_dir) / src
-    runs, problems = find_runs([root])
-    make = {"tables": tables_markdown, "cells": cells_table, "curve": curve_table}[kind]
-    text = make(runs, problems).replace(str(root), src)
+    parts = src.split(",")
+    roots = [Path(md_dir) / part for part in parts]
+    runs, problems = find_runs(roots)
+    make = {"tables": tables_markdown, "cells": cells_table, "curve": curve_table, "compare": compare_table}[kind]
+    text = make(runs, problems)
+    for root, part in zip(roots, parts):
+        text = text.replace(str(root), part)
     return shift_headings(text, level).rstrip("\n") + "\n"
 
 
@@ -98,8 +105,9 @@ def check(md_path: str | Path) -> list[str]:
     bad = []
     for m in _BLOCK.finditer(text):
         src, level = m["src"], int(m["level"])
-        if not (md_path.parent / src).is_dir():
-            bad.append(f"{md_path}: block from {src}: the folder {md_path.parent / src} is missing")
+        missing = [part for part in src.split(",") if not (md_path.parent / part).is_dir()]
+        if missing:
+            bad.append(f"{md_path}: block from {src}: the folder {md_path.parent / missing[0]} is missing")
             continue
         want = generate(md_path.parent, src, level, m["kind"])
         if m["body"] != want:
