@@ -113,6 +113,8 @@ ADMITDIFF_NAMES = {"robosuite:door": "Door", "robosuite:wipe": "Wipe"}   # keys.
 DOOR_HINGE = 6            # Door: hinge_qpos, rad (success: > 0.3 rad)
 WIPE_PROPORTION = 0       # Wipe: proportion_wiped, fraction of the markers wiped (success: 1.0)
 WIPE_NEXT_DIRT = slice(5, 5 + 3 * NEXT_DIRT)   # Wipe: the next dirt markers, (NEXT_DIRT * 3,) m, world
+# each task's progress, as ``sim.tasks.base.Task`` declares it: (object_state index, a share of discrete marks?)
+PROGRESS = {"robosuite:door": (DOOR_HINGE, False), "robosuite:wipe": (WIPE_PROPORTION, True)}
 
 
 def object_state_dim(task: str) -> int:

@@ -286,18 +286,26 @@ PROGRESS_EPS = 1e-5   # per 0.1 s step, in the coordinate's unit (m, rad): above
 STEADY_RATE_FRACTION = 0.5   # of the median advance per step: slower steps are a start or a stop, not steady
 
 
+def _progress(task: str | None) -> tuple[int | None, bool]:
+    """The task's declared progress (``Task.progress_index``, ``Task.progress_is_share``; robosuite's:
+    ``robosuite_env.PROGRESS``): (object_state index or None, whether it is a share of discrete marks)."""
+    if task is None or task not in keys.ALL_TASKS:
+        return None, False
+    if keys.is_robosuite(task):
+        from admitdiff.envs.robosuite_env import PROGRESS
+
+        return PROGRESS.get(task, (None, False))
+    from admitdiff.sim.tasks.base import task_class
+
+    cls = task_class(task)
+    return cls.progress_index, cls.progress_is_share
+
+
 def task_progress(task: str | None, object_state: np.ndarray) -> float:
     """How far the task got, read from ``object_state`` (D,) at the episode's end: drawer opening (m), door
     and robosuite:door hinge angle (rad), insertion depth (m), the share of the ink cells erased (wipe) or of
     the path's dots inked (draw), robosuite:wipe's share of its markers wiped; NaN for a task without one."""
-    if task == "robosuite:wipe":
-        from admitdiff.envs.robosuite_env import WIPE_PROPORTION as index
-    elif task == "wipe":
-        from admitdiff.sim.tasks.wipe import ERASED_FRACTION as index
-    elif task == "draw":
-        from admitdiff.sim.tasks.draw import INKED_FRACTION as index
-    else:
-        index = progress_index(task)
+    index, _ = _progress(task)
     return math.nan if index is None else float(np.asarray(object_state)[int(index)])
 
 
@@ -305,17 +313,8 @@ def progress_index(task: str | None) -> int | None:
     """The object_state index of the task's progress coordinate (increasing as the task is done), or None:
     drawer opening (m), door hinge angle (rad), insertion depth (m). Wipe and draw progress by discrete
     cells (erased / inked fraction), which says little about when the tool moves: None."""
-    if task == "drawer":
-        from admitdiff.sim.tasks.drawer import OPENING as index
-    elif task == "door":
-        from admitdiff.sim.tasks.door import HINGE_ANGLE as index
-    elif task == "insertion":
-        from admitdiff.sim.tasks.insertion import INSERTION_DEPTH as index
-    elif task == "robosuite:door":
-        from admitdiff.envs.robosuite_env import DOOR_HINGE as index
-    else:
-        return None
-    return int(index)
+    index, share = _progress(task)
+    return None if index is None or share else int(index)
 
 
 def set_execute_points(policy, n: int, name: str = "the policy") -> None:

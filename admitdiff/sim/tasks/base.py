@@ -115,6 +115,11 @@ class Task(ABC):
     object_state_dim: ClassVar[int]
     # the outcome (keys.OUTCOMES) of an episode that ``failure`` ends; None: the task has no such failure
     failure_outcome: ClassVar[str | None] = None
+    # how far an episode got: the object_state index of a coordinate that grows as the task is done (None:
+    # none), and whether it is a share of discrete marks (erased cells, inked dots: in [0, 1]) rather than a
+    # continuous coordinate (m, rad) that also says when the tool moves (``rollout.progress_index``)
+    progress_index: ClassVar[int | None] = None
+    progress_is_share: ClassVar[bool] = False
 
     def __init__(self, cfg: TaskConfig):
         self.cfg = cfg

@@ -112,6 +112,7 @@ class DoorTask(Task):
 
     name = "door"
     object_state_dim = OBJECT_STATE_DIM   # layout: HINGE_XY, HINGE_ANGLE, HANDLE_ANGLE
+    progress_index = HINGE_ANGLE
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)

@@ -109,6 +109,8 @@ class DrawTask(Task):
 
     name = "draw"
     object_state_dim = OBJECT_STATE_DIM   # layout: MARKER_DATUM, TIP_POS, PATH_KEY_XY, INKED_FRACTION
+    progress_index = INKED_FRACTION
+    progress_is_share = True
     failure_outcome = "broken tip"
 
     def __init__(self, cfg: TaskConfig):

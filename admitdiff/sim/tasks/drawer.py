@@ -69,6 +69,7 @@ class DrawerTask(Task):
 
     name = "drawer"
     object_state_dim = OBJECT_STATE_DIM   # layout: CLOSED_FRONT_XY, OPENING
+    progress_index = OPENING
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)

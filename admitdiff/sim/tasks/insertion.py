@@ -79,6 +79,7 @@ class InsertionTask(Task):
 
     name = "insertion"
     object_state_dim = OBJECT_STATE_DIM   # layout: PLUG_DATUM, PLUG_YAW, PRONG_TIP, MARK_XY, BOARD_YAW, INSERTION_DEPTH
+    progress_index = INSERTION_DEPTH
     failure_outcome = "jam"
 
     def __init__(self, cfg: TaskConfig):

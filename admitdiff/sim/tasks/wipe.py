@@ -69,6 +69,8 @@ class WipeTask(Task):
 
     name = "wipe"
     object_state_dim = OBJECT_STATE_DIM   # layout: ERASER_DATUM, ERASER_YAW, BOARD_XY, MARK_XY, ERASED_FRACTION
+    progress_index = ERASED_FRACTION
+    progress_is_share = True
 
     def __init__(self, cfg: TaskConfig):
         super().__init__(cfg)
