@@ -90,11 +90,14 @@ def compare_table(runs: list[RunResults], problems: list[str]) -> str:
     found, probs = pairs(runs)
     lines = ["| Task | Method | From cameras | From object state | Worlds won only from cameras / only from "
              "object state (McNemar p) | Cameras' failures |", "|---|---|---|---|---|---|"]
-    order = {t: i for i, t in enumerate(keys.ALL_TASKS)}
-    for (task, method), cell in sorted(found.items(), key=lambda kv: (order.get(kv[0][0], 99),
-                                                                      METHODS.index(kv[0][1]) if kv[0][1] in METHODS else 99)):
+    def order(task_method: tuple[str, str]) -> tuple[int, int]:      # the paper's task order, then METHODS'
+        task, method = task_method
+        return (keys.ALL_TASKS.index(task) if task in keys.ALL_TASKS else 99,
+                METHODS.index(method) if method in METHODS else 99)
+
+    for (task, method), cell in sorted(found.items(), key=lambda kv: order(kv[0])):
         if set(cell) != set(SETTINGS):
-            probs.append(f"{task}/{method}: only a cell {'from ' + next(iter(cell))} (no pair)")
+            probs.append(f"{task}/{method}: only a cell from {next(iter(cell))} (no pair)")
             continue
         cam, obj = cell["cameras"], cell["object state"]
         try:

@@ -32,7 +32,8 @@ CELL_FILES = ("episodes.csv", "meta.json")
 KINDS = ("tables", "cells", "curve", "compare")
 BEGIN = "<!-- admitdiff:{kind} {src} level={level} -->"
 END = "<!-- admitdiff:end -->"
-_BLOCK = re.compile(r"<!-- admitdiff:(?P<kind>tables|cells|curve|compare) (?P<src>\S+) level=(?P<level>\d) -->\n(?P<body>.*?)"
+_BLOCK = re.compile(r"<!-- admitdiff:(?P<kind>tables|cells|curve|compare) (?P<src>\S+) level=(?P<level>\d) -->\n"
+                    r"(?P<body>.*?)"
                     r"<!-- admitdiff:end -->", re.S)
 
 
