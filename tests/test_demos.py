@@ -187,7 +187,7 @@ def test_bad_requests_fail_loudly(door_sim):
 
 
 def test_draw_path_and_its_ink_are_visible_to_the_global_camera():
-    """The target path's dots (5 mm squares: 40 discs tripled a frame's cost) show at 96 px: the light-blue path
+    """The target path's dots (5 mm squares: as discs they halved the frame rate) show at 96 px: the light-blue path
     changes a few pixels of the global frame against the bare board, and the dark ink changes more, around the
     same pixels (the policy can see the path and its progress)."""
     from admitdiff.sim.tasks.base import TaskSim

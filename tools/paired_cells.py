@@ -15,22 +15,14 @@ import json
 from pathlib import Path
 
 from admitdiff import keys
-from admitdiff.evaluation.compare import mcnemar
+from admitdiff.evaluation.compare import events, mcnemar
 from admitdiff.evaluation.results import read_episodes_csv
-
-
-def _events(cell: Path, outcome: str | None) -> dict[int, bool]:
-    """seed -> whether the episode had the event (success, or ended with ``outcome``)."""
-    rows = read_episodes_csv(cell / "episodes.csv")
-    if outcome is not None and any(not r.get("outcome") for r in rows):
-        raise SystemExit(f"{cell}: episodes.csv records no outcome for some episodes (written before outcomes)")
-    return {r["seed"]: bool(r["success"]) if outcome is None else r["outcome"] == outcome for r in rows}
 
 
 def paired(a: Path, b: Path, outcome: str | None = None) -> dict:
     """McNemar's exact test of the event in ``a`` against ``b`` (:func:`admitdiff.evaluation.compare.mcnemar`)."""
     try:
-        test = mcnemar(_events(a, outcome), _events(b, outcome))
+        test = mcnemar(*(events(read_episodes_csv(c / "episodes.csv"), outcome) for c in (a, b)))
     except ValueError as e:
         raise SystemExit(str(e)) from None
     return {"a": str(a), "b": str(b), "event": outcome or "success", **test}

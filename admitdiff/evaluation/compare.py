@@ -13,7 +13,8 @@ from scipy.stats import binomtest
 
 from admitdiff import keys
 from admitdiff.evaluation.metrics import wilson_interval
-from admitdiff.evaluation.results import METHOD_LABELS, METHODS, RunResults, seeds_line
+from admitdiff.evaluation.report import TASK_LABELS
+from admitdiff.evaluation.results import METHOD_LABELS, METHODS, RunResults, outcome_counts, seeds_line
 
 SETTINGS = ("cameras", "object state")      # the policy's inputs: images (no object state) | object state
 
@@ -34,9 +35,12 @@ def mcnemar(a: dict[int, bool], b: dict[int, bool]) -> dict:
             "a_only": a_only, "b_only": b_only, "mcnemar_exact_p": float(f"{float(p):.4g}")}
 
 
-def successes(run: RunResults) -> dict[int, bool]:
-    """{world seed: succeeded} of one cell."""
-    return {int(r["seed"]): bool(r["success"]) for r in run.rows}
+def events(rows: list[dict], outcome: str | None = None) -> dict[int, bool]:
+    """{world seed: the episode had the event} of one cell's episodes.csv rows: success, or (``outcome``) ended
+    with that outcome (``keys.OUTCOMES``). Raises ValueError where an episode records no outcome."""
+    if outcome is not None and any(not r.get("outcome") for r in rows):
+        raise ValueError("episodes.csv records no outcome for some episodes (written before outcomes)")
+    return {int(r["seed"]): bool(r["success"]) if outcome is None else r["outcome"] == outcome for r in rows}
 
 
 def setting_of(run: RunResults) -> str | None:
@@ -55,12 +59,9 @@ def _rate(n: int, k: int) -> str:
 
 
 def _failures(run: RunResults) -> str:
-    """How a cell's failed episodes ended: 'time-out 19, broken tip 2' (most first)."""
-    counts: dict[str, int] = {}
-    for r in run.rows:
-        if not r["success"]:
-            counts[r.get("outcome") or "unrecorded"] = counts.get(r.get("outcome") or "unrecorded", 0) + 1
-    return ", ".join(f"{o} {n}" for o, n in sorted(counts.items(), key=lambda kv: -kv[1])) or "none"
+    """How a cell's failed episodes ended: 'time-out 19, broken tip 2' (``keys.OUTCOMES`` order)."""
+    counts = outcome_counts([r for r in run.rows if not r["success"]])
+    return ", ".join(f"{o} {n}" for o, n in counts.items()) or "none"
 
 
 def pairs(runs: list[RunResults]) -> tuple[dict[tuple[str, str], dict[str, RunResults]], list[str]]:
@@ -85,8 +86,6 @@ def compare_table(runs: list[RunResults], problems: list[str]) -> str:
     """One row per task and method with a cell from cameras and one from object state on the same worlds:
     each one's success (Wilson 95 %), the worlds only one of them succeeded on, McNemar's exact p, and how the
     camera cell's failures ended; then the seeds line and the problems met."""
-    from admitdiff.evaluation.report import TASK_LABELS
-
     found, probs = pairs(runs)
     lines = ["| Task | Method | From cameras | From object state | Worlds won only from cameras / only from "
              "object state (McNemar p) | Cameras' failures |", "|---|---|---|---|---|---|"]
@@ -101,7 +100,7 @@ def compare_table(runs: list[RunResults], problems: list[str]) -> str:
             continue
         cam, obj = cell["cameras"], cell["object state"]
         try:
-            t = mcnemar(successes(cam), successes(obj))
+            t = mcnemar(events(cam.rows), events(obj.rows))
         except ValueError as e:
             probs.append(f"{task}/{method}: {e}")
             continue

@@ -139,9 +139,9 @@ def add_square_hole(body: mujoco.MjsBody, prefix: str, outer_half: float, hole_h
 
 def add_marks(body: mujoco.MjsBody, prefix: str, points: np.ndarray, half: float, z: float, rgba) -> list[str]:
     """Visual-only square marks (ink cells, path dots) of side ``2 half`` at ``points`` (N, 2) on a surface at
-    height ``z`` of ``body``. Squares, not discs: MuJoCo draws a cylinder as a many-sliced mesh, and 40 of them
-    made a frame of the drawing scene 3x dearer on the CPU renderer (20 ms against 6.8 ms for the same
-    cameras, measured); at 96 px a 5 mm disc and a 5 mm square are the same few pixels."""
+    height ``z`` of ``body``. Squares, not discs: MuJoCo draws a cylinder as a many-sliced mesh; with its 40 path
+    dots as discs the drawing scene's two cameras rendered 81 frames/s in the collection bench, as squares 157
+    (docs/bench/issue19/bench_collect50*.json); at 96 px a 5 mm disc and a 5 mm square are the same few pixels."""
     names = []
     for i, (x, y) in enumerate(np.asarray(points, float)):
         nm = f"{prefix}_{i}"
