@@ -276,6 +276,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         preset = dataclasses.replace(preset, trials=args.trials)
     if args.workers:
         preset = preset.with_workers(args.workers)
+    if args.lanes:
+        preset = dataclasses.replace(preset, lanes=args.lanes)
     out = args.out or f"runs/{args.preset}{'_lowdim' if preset.low_dim else ''}"
     t0 = time.perf_counter()
     print(f"admitdiff demo: preset {preset.name!r}, task {args.task}, observations {args.obs}, output {out}")
@@ -455,7 +457,7 @@ def _add_demo_command(sub) -> None:
 
     dm = _sub(sub, "demo", "the main job: collect drawer demos, train AdmitDiff + DP + CP, evaluate the 4 methods, report")
     dm.add_argument("--preset", choices=sorted(PRESETS), default="demo",
-                    help="demo: ~35 min on 2 CPU cores from cameras; smoke: a few minutes (CI and the tests); study: 50 demos / 20 trials "
+                    help="demo: ~22 min on 2 CPU cores from cameras; smoke: a few minutes (CI and the tests); study: 50 demos / 20 trials "
                          "(tools/reproduce.py); long: the study with 3x the teacher and DP steps; full: larger "
                          "networks, longer training")
     dm.add_argument("--task", default="drawer", choices=TASK_NAMES, help="the task")
@@ -465,6 +467,9 @@ def _add_demo_command(sub) -> None:
                          "on a real robot)")
     dm.add_argument("--trials", type=_count(1), default=None, help="evaluation episodes per method (default: the preset's)")
     dm.add_argument("--workers", type=_count(1), default=None, help="collection and evaluation processes (default: the preset's)")
+    dm.add_argument("--lanes", type=_count(1), default=None,
+                    help="stages side by side, each in its own process on its share of the cores (default: the "
+                         "preset's: demo 2, the others 1)")
     dm.add_argument("--out", default=None, help="study folder (default: runs/<preset>, runs/<preset>_lowdim with "
                                                 "--obs lowdim); reruns resume")
     dm.set_defaults(func=_cmd_demo)

@@ -27,7 +27,7 @@ from admitdiff import keys
 from admitdiff.errors import UserError
 from admitdiff.presets import (CURVE_TEACHERS, EVALS, PRESETS, TRAININGS, VISION_CPU_ENCODER,  # noqa: F401
                                Preset)  # (re-exported: the study's names, one place)
-from admitdiff.progress import Stage, StudyProgress, quiet_third_party, stage_weight
+from admitdiff.progress import Stage, StudyProgress, hms, quiet_third_party, stage_weight
 
 
 def train_overrides(task: str, run: str, preset: Preset, store: Path, run_dir: Path, runs_root: Path,
@@ -286,7 +286,7 @@ def copy_final_points(tasks: list[str], preset: Preset, results: Path, curve: Pa
     return done
 
 
-def _run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, log, quiet: bool,
+def run_stage(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, log, quiet: bool,
                backend: str = "local", address: str | None = None, split: str = "dev") -> bool:
     """Run one pending stage; False if it could not run (an evaluation whose training has no export)."""
     store, runs_root = root / "data" / keys.task_slug(task), root / "runs" / keys.task_slug(task)
@@ -358,32 +358,67 @@ def set_aside(cell: Path) -> Path:
     return dest
 
 
+def run_stage_in_lane(kind: str, task: str, name: str, preset: Preset, root: Path, results: Path, quiet: bool,
+                      backend: str, address: str | None, split: str) -> bool:
+    """:func:`run_stage` in a stage's own process (``admitdiff.schedule``): its own bars off (several stages
+    share the terminal), its messages printed; ``quiet`` silences the third-party messages as the parent did."""
+    if quiet:
+        quiet_third_party()
+    return run_stage(kind, task, name, preset, root, results, print, True, backend, address, split)
+
+
+def lanes_for(plan: list, lanes: int, backend: str) -> int:
+    """How many stages of ``plan`` run side by side: ``lanes``, except one at a time for the budget curve's
+    stages and for the Ray backend (its cluster connection belongs to this process)."""
+    if backend == "ray" or any(kind.startswith("curve") for _, kind, _, _ in plan):
+        return 1
+    return max(1, min(lanes, len(plan)))
+
+
 def _run_plan(plan: list, preset: Preset, root: Path, results: Path, log, quiet: bool, backend: str,
-              address: str | None, split: str) -> tuple[dict[str, float], dict[str, float]]:
-    """Run the pending stages of :func:`run_study` under one progress line; returns this run's stage wall
-    times (s) and every run's, which ``<root>/timings.json`` keeps (a resumed run keeps what the earlier ones
-    measured)."""
+              address: str | None, split: str, lanes: int = 1) -> tuple[dict[str, float], dict[str, float]]:
+    """Run the pending stages of :func:`run_study` under one progress line, ``lanes`` at a time
+    (:func:`lanes_for`); returns this run's stage wall times (s) and every run's, which ``<root>/timings.json``
+    keeps (a resumed run keeps what the earlier ones measured). Side by side, a stage's wall time is its own,
+    overlapping the others'."""
     from admitdiff.fileio import atomic_write_bytes
 
     timings: dict[str, float] = {}
     timings_path = root / "timings.json"
     all_timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
     progress = StudyProgress([p[0] for p in plan], desc=f"study {preset.name}", log=log)
+
+    def record(entry: tuple, ran: bool, wall_s: float) -> None:
+        _, kind, task, name = entry
+        if ran:
+            key = f"{task}/{kind}" + (f"/{name}" if name else "")
+            timings[key] = all_timings[key] = round(wall_s, 1)
+            atomic_write_bytes(timings_path, json.dumps(all_timings, indent=1).encode())
+
     cluster = contextlib.nullcontext()
     if backend == "ray" and any(p[1] == "eval" for p in plan):
         from admitdiff.evaluation.ray_backend import ray_cluster
 
         cluster = ray_cluster(address, preset.workers)
+    lanes = lanes_for(plan, lanes, backend)
     try:
         with cluster:
-            for stage, kind, task, name in plan:
-                with progress.stage(stage):
-                    t0 = time.perf_counter()
-                    if _run_stage(kind, task, name, preset, root, results, progress.log, quiet, backend, address,
-                                  split):
-                        key = f"{task}/{kind}" + (f"/{name}" if name else "")
-                        timings[key] = all_timings[key] = round(time.perf_counter() - t0, 1)
-                        atomic_write_bytes(timings_path, json.dumps(all_timings, indent=1).encode())
+            if lanes > 1:
+                from admitdiff import schedule
+
+                schedule.run_side_by_side(
+                    plan, lanes, run_stage_in_lane,
+                    lambda e: (e[1], e[2], e[3], preset, root, results, quiet, backend, address, split),
+                    on_start=lambda i: progress.begin(plan[i][0]),
+                    on_end=lambda i, ran, wall: (record(plan[i], ran, wall), progress.end(plan[i][0]),
+                                                 progress.log(f"{plan[i][0].label}: done in {hms(wall)}")))
+            else:
+                for entry in plan:
+                    with progress.stage(entry[0]):
+                        t0 = time.perf_counter()
+                        ran = run_stage(*entry[1:], preset, root, results, progress.log, quiet, backend, address,
+                                        split)
+                        record(entry, ran, time.perf_counter() - t0)
     finally:
         progress.close()
     return timings, all_timings
@@ -392,7 +427,7 @@ def _run_plan(plan: list, preset: Preset, root: Path, results: Path, log, quiet:
 def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", results: str | Path | None = None,
               log=print, stages: tuple[str, ...] = STAGES, quiet: bool = False,
               methods: tuple[str, ...] = tuple(EVALS), backend: str = "local", address: str | None = None,
-              split: str = "dev") -> dict:
+              split: str = "dev", lanes: int | None = None) -> dict:
     """Run (or resume) the study; returns {"report": path, "results": folder of the cells, "timings": this
     run's stage seconds, "all_timings": every run's (also in ``<root>/timings.json``), "summaries": {...}, "curve": the budget curve's
     folder or None}.
@@ -405,7 +440,8 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     evaluation seeds' set (``dev``, or ``test`` for final tables; a results folder of the other split is not
     reused: :func:`_results_complete`). One overall progress line (``admitdiff.progress``) shows the stages done, the elapsed time
     and the time left; ``quiet`` also turns off each stage's own bars and the third-party messages a user can
-    do nothing about (``admitdiff demo``)."""
+    do nothing about (``admitdiff demo``). ``lanes``: how many stages run side by side, each in its own
+    process on its share of the cores (``admitdiff.schedule``; None: ``Preset.lanes``)."""
     bad = sorted(set(stages) - set(STAGES))
     if bad or not stages:
         raise UserError(f"stages must be a non-empty subset of {list(STAGES)}, got {list(stages)}")
@@ -417,7 +453,8 @@ def run_study(tasks: list[str], preset: Preset, root: str | Path = "runs/demo", 
     # the test split's cells never share a folder with the development ones
     results = Path(results) if results else root / ("results" if split == "dev" else f"results_{split}")
     plan = _pending(tasks, preset, root, results, tuple(stages), tuple(methods), split)
-    timings, all_timings = _run_plan(plan, preset, root, results, log, quiet, backend, address, split)
+    timings, all_timings = _run_plan(plan, preset, root, results, log, quiet, backend, address, split,
+                                     preset.lanes if lanes is None else lanes)
     cell = lambda t, m: results / f"{keys.task_slug(t)}_{m}" / "summary.json"  # noqa: E731
     summaries = {f"{t}/{m}": json.loads(cell(t, m).read_text()) for t in tasks for m in EVALS if cell(t, m).is_file()}
     report = build_report([results], results / "report")   # lists what is missing when a stage was left out

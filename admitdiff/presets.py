@@ -39,8 +39,8 @@ VISION_CPU_ENCODER = {"widths": (16, 32, 64), "blocks": (1, 1, 1)}
 @dataclass
 class Preset:
     """How much of everything a study does. ``demo`` was sized for ~20 minutes on a 2-core CPU (low-dim; from
-    cameras it takes ~35, docs/results.md); ``full`` is the paper's protocol scaled to what the policy needs
-    (50 demonstrations, 20 trials)."""
+    cameras it took ~35 one stage at a time, docs/results.md; two stages side by side since, ``lanes``);
+    ``full`` is the paper's protocol scaled to what the policy needs (50 demonstrations, 20 trials)."""
 
     name: str
     episodes: int = 50               # demonstrations per task
@@ -93,6 +93,11 @@ class Preset:
     # what every published training used; another value gives an independent training of the same preset, to
     # see how much of a cell is the training's luck (two demo-preset students differed by 1.3x in chatter)
     train_seed: int = 0
+    # stages side by side, each in its own process on cpu_count // lanes threads (``admitdiff.schedule``): two
+    # of the demo's trainings side by side on one thread each took 0.68 of the time they took one after the
+    # other on two (tools/bench_parallel_train.py, docs/results.md). 1: one stage at a time, as every published
+    # study cell was made (a training's sums depend on its thread count, so its network differs slightly)
+    lanes: int = 1
 
     def with_workers(self, workers: int) -> "Preset":
         """This preset with ``workers`` processes for collection and for every evaluation cell, DP's too (a
@@ -141,6 +146,8 @@ class Preset:
                              f"{self.execute_points!r}, {self.ensemble!r}")
         if self.keep_teacher_every is not None and self.keep_teacher_every < 1:
             raise ValueError(f"Preset.keep_teacher_every must be >= 1 or None, got {self.keep_teacher_every!r}")
+        if not isinstance(self.lanes, int) or isinstance(self.lanes, bool) or self.lanes < 1:
+            raise ValueError(f"Preset.lanes must be an integer >= 1, got {self.lanes!r}")
         if not isinstance(self.train_seed, int) or isinstance(self.train_seed, bool) or self.train_seed < 0:
             raise ValueError(f"Preset.train_seed must be an integer >= 0, got {self.train_seed!r}")
         if self.dp_inference not in ("ancestral", "ddim") or self.dp_num_steps < 1:
@@ -179,7 +186,7 @@ PRESETS = {
     # 50 demonstrations since issue 23 (40 before: two of four trainings met its drawer targets, 50 on three of three)
     "demo": Preset("demo", episodes=50, trials=10, task_execution={"drawer": DRAWER_EXECUTION}, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
-                          "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,)),
+                          "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,), lanes=2),
     "smoke": Preset("smoke", episodes=2, trials=2, test_trials=2, workers=1, dp_workers=2, batch_size=32,
                     unet_down_dims=(16, 32), lowdim_hidden_dim=16, lowdim_feature_dim=8, warmup_steps=2, logger="csv",
                     vision_encoder={"widths": (8, 16), "blocks": (1, 1), "num_keypoints": 8, "image_feature_dim": 16},
@@ -190,7 +197,7 @@ PRESETS = {
 # the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget, the
 # paper's protocol of 50 demonstrations and 20 trials per method; DP's cells on 8 envs (``Preset.dp_workers``)
 PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=50, trials=20, dp_workers=8,
-                                       steps=dict(PRESETS["demo"].steps))
+                                       steps=dict(PRESETS["demo"].steps), lanes=1)
 # the study with 3x the steps for every teacher and DP (students unchanged): on insertion the AdmitDiff teacher at
 # 6000 steps took its student from 0 to 40 % (docs/results.md); ~30 min of training per task on 2 cores
 PRESETS["long"] = dataclasses.replace(PRESETS["study"], name="long",

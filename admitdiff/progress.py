@@ -46,43 +46,59 @@ def stage_weight(kind: str, *, n: int, workers: int = 1, method: str = "") -> fl
 
 
 class StudyProgress:
-    """An overall bar over ``stages``; ``with progress.stage(s):`` around each stage's work."""
+    """An overall bar over ``stages``; ``with progress.stage(s):`` around each stage's work, or
+    :meth:`begin` / :meth:`end` around stages that run side by side (``admitdiff.schedule``)."""
 
     def __init__(self, stages: list[Stage], desc: str = "study", log=print, enabled: bool = True):
         from tqdm import tqdm
 
         self.stages = stages
-        self.done = 0
+        self.started = self.done = 0
+        self.finished_s = 0.0      # the weights of the stages done
+        self.running: list[str] = []
         self.t0 = time.perf_counter()
-        total = sum(s.weight_s for s in stages) or 1.0
+        self.total_s = sum(s.weight_s for s in stages)
         # a live line in a terminal; in a log file (CI) the per-stage lines below say the same, once each
         self.enabled = enabled and bool(stages) and sys.stderr.isatty()
-        self.bar = tqdm(total=total, desc=desc, disable=not self.enabled, leave=True,
+        self.bar = tqdm(total=self.total_s or 1.0, desc=desc, disable=not self.enabled, leave=True,
                         bar_format="{desc} | {elapsed} elapsed, ~{remaining} left")
         # with a live bar, messages go above it (tqdm.write) instead of breaking its line
         self.log = self.bar.write if self.enabled and log is print else log
 
     @contextlib.contextmanager
     def stage(self, s: Stage):
-        self.log(f"{s.label}: stage {self.done + 1}/{len(self.stages)}, {_hms(time.perf_counter() - self.t0)} "
-                 f"elapsed, ~{_hms(self.remaining_s())} left")
-        self.bar.set_description_str(f"{s.label} [{self.done + 1}/{len(self.stages)}]")
+        self.begin(s)
         yield
+        self.end(s)
+
+    def begin(self, s: Stage) -> None:
+        self.started += 1
+        self.log(f"{s.label}: stage {self.started}/{len(self.stages)}, {hms(time.perf_counter() - self.t0)} "
+                 f"elapsed, ~{hms(self.remaining_s())} left")
+        self.running.append(s.label)
+        self._describe()
+
+    def end(self, s: Stage) -> None:
         self.done += 1
+        self.finished_s += s.weight_s
+        self.running.remove(s.label)
+        self._describe()
         self.bar.update(s.weight_s)
 
+    def _describe(self) -> None:
+        self.bar.set_description_str(f"{' + '.join(self.running) or 'done'} [{self.started}/{len(self.stages)}]")
+
     def remaining_s(self) -> float:
-        """Weights left, scaled by the measured rate (seconds per weight second) once a stage is done."""
-        left = sum(s.weight_s for s in self.stages[self.done:])
-        spent = sum(s.weight_s for s in self.stages[:self.done])
-        rate = (time.perf_counter() - self.t0) / spent if spent > 0 else 1.0
-        return left * rate
+        """Weights left, scaled by the measured rate (seconds per weight second) once a stage is done; with
+        stages side by side the rate measures that too."""
+        rate = (time.perf_counter() - self.t0) / self.finished_s if self.finished_s > 0 else 1.0
+        return (self.total_s - self.finished_s) * rate
 
     def close(self) -> None:
         self.bar.close()
 
 
-def _hms(seconds: float) -> str:
+def hms(seconds: float) -> str:
     m, s = divmod(int(round(seconds)), 60)
     h, m = divmod(m, 60)
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"

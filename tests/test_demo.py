@@ -13,9 +13,22 @@ pytestmark = [pytest.mark.slow, pytest.mark.mujoco]
 
 def test_demo_smoke_runs_the_whole_pipeline(tmp_path):
     out = tmp_path / "smoke"
-    res = subprocess.run([sys.executable, "-m", "admitdiff.cli", "demo", "--preset", "smoke", "--out", str(out)],
-                         capture_output=True, text=True, timeout=1200)
+    # two stages side by side, as the demo preset runs them (admitdiff.schedule; smoke's own default is 1)
+    res = subprocess.run([sys.executable, "-m", "admitdiff.cli", "demo", "--preset", "smoke", "--lanes", "2",
+                          "--out", str(out)], capture_output=True, text=True, timeout=1200)
     assert res.returncode == 0, res.stderr[-4000:]
+    lines = res.stdout.splitlines()
+    start_at = {text.split(": stage ")[0]: k for k, text in enumerate(lines) if ": stage " in text}
+    end_at = {text.split(": done in ")[0]: k for k, text in enumerate(lines) if ": done in " in text}
+    assert len(start_at) == 10 and set(start_at) == set(end_at), lines
+    assert any(start_at[a] < start_at[b] < end_at[a] for a in start_at for b in start_at if a != b)  # overlapped
+    label = {name: next(k for k in start_at if k.startswith(f"[drawer] {name}")) for name in (
+        "collecting", "training admitdiff_teacher", "training admitdiff_student", "training cp_teacher",
+        "training cp_student", "training dp", "evaluating dp", "evaluating cp", "evaluating admitdiff ")}
+    for need, then in (("collecting", "training dp"), ("training admitdiff_teacher", "training admitdiff_student"),
+                       ("training cp_teacher", "training cp_student"), ("training dp", "evaluating dp"),
+                       ("training cp_student", "evaluating cp"), ("training admitdiff_student", "evaluating admitdiff ")):
+        assert end_at[label[need]] < start_at[label[then]], (need, then, lines)
     assert "## Success rate" in res.stdout and "AdmitDiff (ours)" in res.stdout
     for method in ("dp", "cp", "admitdiff_wo_fc", "admitdiff"):
         summary = json.loads((out / "results" / f"drawer_{method}" / "summary.json").read_text())

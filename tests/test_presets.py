@@ -51,6 +51,14 @@ def test_a_bad_task_execution_names_the_field():
         bad.execution_for("drawer", "cp")
 
 
+def test_lanes_are_a_whole_number_the_demo_runs_two_and_the_published_studies_one():
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="lanes"):
+            dataclasses.replace(PRESETS["smoke"], lanes=bad)
+    assert PRESETS["demo"].lanes == 2
+    assert PRESETS["study"].lanes == PRESETS["long"].lanes == PRESETS["full"].lanes == 1
+
+
 def _write_cell(cell, trials=2, split="dev", execution=None, overrides=None):
     cell.mkdir(parents=True, exist_ok=True)
     (cell / "summary.json").write_text(json.dumps({"trials": trials}))

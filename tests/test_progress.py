@@ -15,12 +15,17 @@ class Clock:
         return self.t
 
 
-def test_time_left_scales_the_remaining_weights_by_the_measured_rate(monkeypatch):
+def _three_stages(monkeypatch):
+    """A fake clock, the log's lines, three stages of 10, 30 and 60 s of weight, and their progress line."""
     clock = Clock()
     monkeypatch.setattr(prog.time, "perf_counter", clock)
     lines = []
     stages = [prog.Stage("a", 10.0), prog.Stage("b", 30.0), prog.Stage("c", 60.0)]
-    p = prog.StudyProgress(stages, log=lines.append, enabled=False)
+    return clock, lines, stages, prog.StudyProgress(stages, log=lines.append, enabled=False)
+
+
+def test_time_left_scales_the_remaining_weights_by_the_measured_rate(monkeypatch):
+    clock, lines, stages, p = _three_stages(monkeypatch)
     assert p.remaining_s() == pytest.approx(100.0)          # nothing measured yet: the weights as they are
     with p.stage(stages[0]):
         clock.t += 20.0                                      # the first stage took twice its weight
@@ -42,3 +47,20 @@ def test_stage_weights():
     assert prog.stage_weight("eval", n=10, workers=2, method="admitdiff_wo_fc") == pytest.approx(10 * 4.0 / 2)
     with pytest.raises(ValueError, match="kind"):
         prog.stage_weight("render", n=1)
+
+
+def test_side_by_side_stages_count_when_they_end_in_any_order(monkeypatch):
+    clock, lines, stages, p = _three_stages(monkeypatch)
+    p.begin(stages[0])
+    p.begin(stages[1])
+    assert p.running == ["a", "b"] and p.done == 0
+    clock.t += 15.0
+    p.end(stages[1])                                         # b (30 s of weight) ends first, after 15 s
+    assert p.remaining_s() == pytest.approx((10.0 + 60.0) * 15.0 / 30.0)
+    p.begin(stages[2])
+    p.end(stages[0])
+    assert p.done == 2 and p.running == ["c"]
+    assert p.remaining_s() == pytest.approx(60.0 * 15.0 / 40.0)
+    p.close()
+    assert [line.split(":")[0] for line in lines] == ["a", "b", "c"]
+    assert lines[2].startswith("c: stage 3/3, 00:15 elapsed")

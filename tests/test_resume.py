@@ -152,7 +152,7 @@ def test_an_evaluation_finished_after_the_plan_is_not_run_again(tmp_path):
     would have failed), while an incomplete cell still needs its export."""
     import json
 
-    from admitdiff.pipeline import PRESETS, _run_stage
+    from admitdiff.pipeline import PRESETS, run_stage
 
     res, logs = tmp_path / "results_test", []
     cell = res / "drawer_dp"
@@ -161,10 +161,10 @@ def test_an_evaluation_finished_after_the_plan_is_not_run_again(tmp_path):
     (cell / "meta.json").write_text(json.dumps({"split": "test", "admittance_overrides": {}, "execution": {
         "execute_points": 3, "export_action_horizon": 8, "blend_points": 0, "ensemble": 0.01}}))  # smoke's
     before = sorted(p.name for p in cell.iterdir())
-    assert _run_stage("eval", "drawer", "dp", PRESETS["smoke"], tmp_path, res, logs.append, True, split="test")
+    assert run_stage("eval", "drawer", "dp", PRESETS["smoke"], tmp_path, res, logs.append, True, split="test")
     assert "complete already" in logs[-1] and sorted(p.name for p in cell.iterdir()) == before
     # the same cell on the dev split is not complete: without an export it cannot run
-    assert not _run_stage("eval", "drawer", "dp", PRESETS["smoke"], tmp_path, res, logs.append, True, split="dev")
+    assert not run_stage("eval", "drawer", "dp", PRESETS["smoke"], tmp_path, res, logs.append, True, split="dev")
     assert "has no export" in logs[-1]
 
 
