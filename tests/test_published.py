@@ -125,6 +125,10 @@ def test_publish_copies_only_the_per_episode_files(tmp_path):
     assert [p.name for p in out] == ["drawer_admitdiff"]
     assert sorted(f.name for f in out[0].iterdir()) == ["episodes.csv", "meta.json"]
     assert (out[0] / "episodes.csv").read_bytes() == (runs / "drawer_admitdiff" / "episodes.csv").read_bytes()
+    _cell(runs, "dp", [9.0] * 4, [10.0] * 4, 2, [0] * 4)
+    named = published.publish(runs, tmp_path / "docs" / "results" / "y", names=["drawer_dp", "door_dp"])
+    assert [p.name for p in named] == ["drawer_dp"]                 # only the named cells that exist
+    assert sorted(p.name for p in (tmp_path / "docs" / "results" / "y").iterdir()) == ["drawer_dp"]
 
 
 def test_cells_block_is_one_row_per_cell_of_an_ablation(tmp_path):

@@ -40,9 +40,13 @@ def main() -> None:
     args.results_md = args.results_md or f"docs/results_study{'_vision' if args.vision else ''}.md"
     if args.train_seed < 0:
         ap.error(f"--train-seed must be >= 0, got {args.train_seed}")
+    if args.lanes is not None and args.lanes < 1:
+        ap.error(f"--lanes must be >= 1, got {args.lanes}")
     preset = dataclasses.replace(PRESETS[args.preset], low_dim=not args.vision, train_seed=args.train_seed)
     if args.workers:
         preset = preset.with_workers(args.workers)
+    if args.lanes:
+        preset = dataclasses.replace(preset, lanes=args.lanes)
     t0 = time.perf_counter()
     res = run_study(args.tasks, preset, root=args.out, stages=tuple(args.stages), methods=tuple(args.methods),
                     backend=args.backend, address=args.address, split=args.split)
@@ -77,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--address", default=None, help="with --backend ray: a running cluster (auto, HOST:PORT)")
     ap.add_argument("--workers", type=int, default=None, help="collection and evaluation workers, every cell "
                     "(default: the preset's; study and long evaluate DP on 8)")
+    ap.add_argument("--lanes", type=int, default=None, metavar="N",
+                    help="stages side by side, each in its own process on its share of the cores (default: the "
+                         "preset's; study and long 1, as every published cell was made)")
     ap.add_argument("--train-seed", type=int, default=0, metavar="N",
                     help="seed_everything of every training (default 0, what the published trainings used); another "
                          "N trains the same preset independently (use its own --out)")
@@ -98,27 +105,35 @@ def _write_results(args, name: str, preset, res: dict, wall: float) -> None:
     from admitdiff.evaluation.report import report_markdown
     from admitdiff.fileio import atomic_write_bytes
 
-    total = sum(res["all_timings"].values())
+    from admitdiff import keys
+    from admitdiff.pipeline import EVALS
+
+    # only this invocation's tasks: a study folder may hold other tasks' cells (published under their own name)
+    timings = {k: v for k, v in res["all_timings"].items() if k.split("/")[0] in args.tasks}
+    cells = [f"{keys.task_slug(t)}_{m}" for t in args.tasks for m in EVALS]
+    cell_dirs = [Path(res["results"]) / c for c in cells if (Path(res["results"]) / c / "episodes.csv").is_file()]
+    total = sum(timings.values())
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     # the plots and the first video of each cell, copied next to the results file, with links that work there
     results_md = Path(args.results_md)
     media = results_md.parent / "media" / name   # plots and videos; the split's own (a test run keeps the dev media)
-    report = report_markdown([res["results"]], media, videos_per_cell=1, copy_videos=True, tables=False,
+    report = report_markdown(cell_dirs, media, videos_per_cell=1, copy_videos=True, tables=False,
                              link_prefix=Path(os.path.relpath(media, results_md.parent)).as_posix() + "/")
     # every cell's episodes.csv + meta.json committed under docs/results/<name>, the tables generated from them
     published = results_md.parent / "results" / name
-    publish(res["results"], published)
+    publish(res["results"], published, names=cells)
     src = Path(os.path.relpath(published, results_md.parent)).as_posix()
     md = [
         "# admitdiff: reproduced results (simulation)", "",
         f"Produced by `python tools/reproduce.py --preset {args.preset}{' --vision' if args.vision else ''} "
         f"--split {args.split} "
         f"--tasks {' '.join(args.tasks)} --methods {' '.join(args.methods)}` at commit `{commit}`; the stages took {total / 60:.1f} min in all "
-        f"(summed over every run of this study folder, `timings.json`; this invocation: {wall / 60:.1f} min).", "",
+        f"(this study folder's stages of these tasks, summed over every run of it, `timings.json`; this invocation: "
+        f"{wall / 60:.1f} min).", "",
         "Each cell ran at the commit and on the workers its `meta.json` records (a cell finished by an earlier "
         "run of this folder, or linked in from another study, is not rerun):", "", *_cell_provenance(published),
         "", "Preset:", "", "```json", json.dumps(dataclasses.asdict(preset), indent=2), "```", "",
-        "Stage timings (s):", "", "```json", json.dumps(res["all_timings"], indent=2), "```", "",
+        "Stage timings (s):", "", "```json", json.dumps(timings, indent=2), "```", "",
         f"Report folder (plots, videos): `{Path(res['report']).parent}`", "",
         f"## Tables (generated from the committed per-episode files in `{src}/`; "
         "`python tools/reproduce.py --check` recomputes them)", "",

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Iterable
 
 from admitdiff.fileio import atomic_write_bytes
 
@@ -50,13 +51,16 @@ def published_name(results_md: str | Path | None, preset: str, vision: bool, spl
     return f"{preset}{'_vision' if vision else ''}{'_test' if split == 'test' else ''}"
 
 
-def publish(results_root: str | Path, dest: str | Path) -> list[Path]:
-    """Copy every cell of ``results_root`` (a folder of ``admitdiff eval`` results folders) to ``dest/<cell>/``:
-    its ``episodes.csv`` and ``meta.json`` only (the traces and videos stay in the run). Each file is written
-    atomically; a cell already in ``dest`` is replaced, others are kept. Returns the cell folders written."""
+def publish(results_root: str | Path, dest: str | Path, names: Iterable[str] | None = None) -> list[Path]:
+    """Copy every cell of ``results_root`` (a folder of ``admitdiff eval`` results folders; only those named in
+    ``names`` if given) to ``dest/<cell>/``: its ``episodes.csv`` and ``meta.json`` only (the traces and videos
+    stay in the run). Each file is written atomically; a cell already in ``dest`` is replaced, others are
+    kept. Returns the cell folders written."""
     src, out = Path(results_root), Path(dest)
+    keep = None if names is None else set(names)
     return [publish_cell(cell, out / cell.name)
-            for cell in sorted(p for p in src.iterdir() if p.is_dir() and (p / "episodes.csv").is_file())]
+            for cell in sorted(p for p in src.iterdir() if p.is_dir() and (p / "episodes.csv").is_file())
+            if keep is None or cell.name in keep]
 
 
 def publish_cell(cell: str | Path, dest: str | Path) -> Path:
