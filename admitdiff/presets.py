@@ -184,7 +184,9 @@ PRESETS = {
     # 8/10, CP 10/10 vs 9/10), so both students (CP and AdmitDiff) sample with the two-step chain here;
     # the full preset keeps the paper's single step.
     # 50 demonstrations since issue 23 (40 before: two of four trainings met its drawer targets, 50 on three of three)
-    "demo": Preset("demo", episodes=50, trials=10, task_execution={"drawer": DRAWER_EXECUTION}, batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
+    # DP's cell on 8 envs as in the study (``dp_workers``): the demo's slowest cell, on its critical path
+    "demo": Preset("demo", episodes=50, trials=10, dp_workers=8, task_execution={"drawer": DRAWER_EXECUTION},
+                   batch_size=64, unet_down_dims=(32, 64, 128), lr=1e-3,
                    steps={"admitdiff_teacher": 2000, "admitdiff_student": 400, "dp": 2000,
                           "cp_teacher": 2000, "cp_student": 400}, student_sample_sigmas=(0.5,), lanes=2),
     "smoke": Preset("smoke", episodes=2, trials=2, test_trials=2, workers=1, dp_workers=2, batch_size=32,
