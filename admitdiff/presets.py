@@ -197,8 +197,8 @@ PRESETS = {
     "full": Preset("full", execute_points=None, ensemble=None, vision_encoder={}),
 }
 # the five-task study on the 2-core CPU (tools/reproduce.py's default): the demo's networks and budget, the
-# paper's protocol of 50 demonstrations and 20 trials per method; DP's cells on 8 envs (``Preset.dp_workers``)
-PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=50, trials=20, dp_workers=8,
+# paper's protocol of 50 demonstrations and 20 trials per method; DP's cells on 8 envs, the demo's ``dp_workers``
+PRESETS["study"] = dataclasses.replace(PRESETS["demo"], name="study", episodes=50, trials=20,
                                        steps=dict(PRESETS["demo"].steps), lanes=1)
 # the study with 3x the steps for every teacher and DP (students unchanged): on insertion the AdmitDiff teacher at
 # 6000 steps took its student from 0 to 40 % (docs/results.md); ~30 min of training per task on 2 cores

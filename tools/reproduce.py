@@ -126,9 +126,10 @@ def _write_results(args, name: str, preset, res: dict, wall: float) -> None:
     md = [
         "# admitdiff: reproduced results (simulation)", "",
         f"Produced by `python tools/reproduce.py --preset {args.preset}{' --vision' if args.vision else ''} "
-        f"--split {args.split} "
-        f"--tasks {' '.join(args.tasks)} --methods {' '.join(args.methods)}` at commit `{commit}`; the stages took {total / 60:.1f} min in all "
-        f"(this study folder's stages of these tasks, summed over every run of it, `timings.json`; this invocation: "
+        f"--split {args.split}{f' --lanes {args.lanes}' if args.lanes else ''} "
+        f"--tasks {' '.join(args.tasks)} --methods {' '.join(args.methods)}` at commit `{commit}`; the stages' walls "
+        f"sum to {total / 60:.1f} min (this study folder's stages of these tasks, summed over every run of it, "
+        f"`timings.json`; with lanes > 1 stages overlap, so the sum exceeds the elapsed time; this invocation: "
         f"{wall / 60:.1f} min).", "",
         "Each cell ran at the commit and on the workers its `meta.json` records (a cell finished by an earlier "
         "run of this folder, or linked in from another study, is not rerun):", "", *_cell_provenance(published),
